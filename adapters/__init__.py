@@ -1,0 +1,1 @@
+"""Adapters: read and write blocks from files and other programs (no solver internals)."""

@@ -1,0 +1,435 @@
+"""Self-calibrating bundle block adjustment: one checked entry point, ``adjust``.
+
+Gauss-Newton with Levenberg-Marquardt damping on the collinearity equations
+with APs (``orthoap.model``). Object points are eliminated per point in 3 × 3
+blocks (Schur complement); the reduced system holds exterior orientation
+(δC, δθ per image), interior orientation (c, x0, y0 per camera, optional) and
+the APs per camera, and is solved dense or sparse (``orthoap.linalg``).
+
+Weights: p = σ_ref² / σ², with σ_ref the median a-priori σ of the image
+observations, so σ0 = sqrt(vᵀPv / r) is in image units and should be close
+to σ_ref when the a-priori model holds. Cofactors Q are (AᵀPA)⁻¹ in these
+units; covariances are σ0² Q.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.sparse as sp
+
+from .block import Block
+from .datum import check_datum, describe_datum
+from .errors import OptionsError
+from .linalg import factor, rank_check
+from .model import predict
+from .rotation import exp_so3
+
+__all__ = ["AdjustOptions", "AdjustmentResult", "Layout", "adjust", "TERMINATION_MESSAGES"]
+
+log = logging.getLogger("orthoap")
+
+TERMINATION_MESSAGES = {
+    -1: "stopped: no damped step reduced the cost",
+    0: "stopped: the maximum number of iterations was reached",
+    1: "converged: the last step changed no prediction by more than step_tol · σ_ref",
+    2: "converged: the relative cost reduction fell below ftol",
+}
+
+
+@dataclass(frozen=True)
+class AdjustOptions:
+    """What to refine and when to stop.
+
+    refine_exterior, refine_points, refine_interior (c, x0, y0), refine_ap:
+        unknown groups. APs are unknowns only for cameras whose set is not empty.
+    max_iterations : int
+    step_tol : float
+        Converged when max |J δ| ≤ step_tol · σ_ref (the step moves no image
+        prediction by more than that fraction of the observation σ).
+    ftol : float
+        Converged when the relative cost reduction of an accepted step is below it.
+    initial_damping : float
+        Marquardt λ (relative to the diagonal) at the start.
+    solver : "auto" | "dense" | "sparse"
+    rank_tol : float
+        Pivot threshold of the rank check on the unit-diagonal reduced matrix.
+    covariance : bool
+        Compute Qxx of the reduced unknowns and the 3 × 3 covariance of every point.
+    """
+
+    refine_exterior: bool = True
+    refine_points: bool = True
+    refine_interior: bool = False
+    refine_ap: bool = True
+    max_iterations: int = 50
+    step_tol: float = 1e-8
+    ftol: float = 1e-14
+    initial_damping: float = 1e-6
+    solver: str = "auto"
+    rank_tol: float = 1e-10
+    covariance: bool = True
+
+    def check(self) -> None:
+        if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
+            raise OptionsError(f"max_iterations must be a positive integer, got {self.max_iterations!r}")
+        for key in ("step_tol", "ftol", "initial_damping", "rank_tol"):
+            v = getattr(self, key)
+            if not (np.isfinite(v) and v >= 0):
+                raise OptionsError(f"{key} must be finite and ≥ 0, got {v!r}")
+        if self.solver not in ("auto", "dense", "sparse"):
+            raise OptionsError(f"solver must be 'auto', 'dense' or 'sparse', got {self.solver!r}")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Order of the reduced unknowns.
+
+    EO first (per image: Xs, Ys, Zs, then the rotation increments rx, ry, rz in
+    the camera frame, radians), then per camera c, x0, y0 (if refined) and its APs.
+    """
+
+    names: list[str]
+    eo_offset: int  # -1 when EO is constant
+    io_offset: np.ndarray  # (n_cam,), -1 when constant
+    ap_offset: np.ndarray  # (n_cam,), -1 when constant or empty
+    free_point: np.ndarray  # (n_pt, 3) bool
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    def ap_slice(self, cam: int, n_ap: int) -> slice | None:
+        off = int(self.ap_offset[cam])
+        return None if off < 0 else slice(off, off + n_ap)
+
+
+def _layout(block: Block, opt: AdjustOptions) -> Layout:
+    names: list[str] = []
+    eo_offset = -1
+    if opt.refine_exterior:
+        eo_offset = 0
+        for iid in block.image_ids:
+            names += [f"{iid}:{p}" for p in ("Xs", "Ys", "Zs", "rx", "ry", "rz")]
+    io_off = np.full(len(block.cameras), -1)
+    ap_off = np.full(len(block.cameras), -1)
+    for j, cam in enumerate(block.cameras):
+        if opt.refine_interior:
+            io_off[j] = len(names)
+            names += [f"{cam.name}:{p}" for p in ("c", "x0", "y0")]
+        if opt.refine_ap and cam.ap.n:
+            ap_off[j] = len(names)
+            names += [f"{cam.name}:{p}" for p in cam.ap.names]
+    free = np.full((block.n_points, 3), bool(opt.refine_points))
+    if block.control_point.size:
+        free[block.control_point] &= block.control_sigma != 0
+    return Layout(names, eo_offset, io_off, ap_off, free)
+
+
+@dataclass
+class _Normal:
+    """Normal equations at one state (weighted, before damping)."""
+
+    U: sp.csr_matrix
+    W: sp.csr_matrix
+    V: np.ndarray  # (n_pt, 3, 3)
+    gc: np.ndarray  # -Jcᵀ r
+    gp: np.ndarray  # (n_pt, 3)
+    Jc: sp.csr_matrix
+    Jp: sp.csr_matrix
+    cost: float
+
+
+def _weights(block: Block, sigma_ref: float):
+    w_obs = sigma_ref / block.obs_sigma
+    w_ctl = np.where(np.isfinite(block.control_sigma) & (block.control_sigma > 0), sigma_ref / np.where(block.control_sigma > 0, block.control_sigma, 1.0), 0.0)
+    w_pri = np.where(np.isfinite(block.prior_sigma) & (block.prior_sigma > 0), sigma_ref / np.where(block.prior_sigma > 0, block.prior_sigma, 1.0), 0.0)
+    return w_obs, w_ctl, w_pri
+
+
+def _cost(block: Block, w) -> tuple[float, np.ndarray]:
+    w_obs, w_ctl, w_pri = w
+    r = (predict(block).xy - block.obs_xy) * w_obs
+    cost = float(np.sum(r * r))
+    if block.control_point.size:
+        rc = (block.X[block.control_point] - block.control_xyz) * w_ctl
+        cost += float(np.sum(rc * rc))
+    if block.prior_image.size:
+        rp = (block.C[block.prior_image] - block.prior_xyz) * w_pri
+        cost += float(np.sum(rp * rp))
+    return cost, r
+
+
+def _normal(block: Block, lay: Layout, w) -> _Normal:
+    w_obs, w_ctl, w_pri = w
+    pred = predict(block, jacobian=True)
+    k = block.n_obs
+    r = ((pred.xy - block.obs_xy) * w_obs).ravel()
+    oi, op, ocam = block.obs_image, block.obs_point, block.obs_camera
+    rows2 = (2 * np.arange(k))[:, None] + np.arange(2)  # (k, 2)
+    R, Cc, V = [], [], []
+    if lay.eo_offset >= 0:
+        R.append(np.broadcast_to(rows2[:, :, None], (k, 2, 6)).ravel())
+        Cc.append(np.broadcast_to(lay.eo_offset + 6 * oi[:, None, None] + np.arange(6), (k, 2, 6)).ravel())
+        V.append((pred.d_eo * w_obs[:, :, None]).ravel())
+    io_o = lay.io_offset[ocam]
+    sel = np.flatnonzero(io_o >= 0)
+    if sel.size:
+        R.append(np.broadcast_to(rows2[sel][:, :, None], (sel.size, 2, 3)).ravel())
+        Cc.append(np.broadcast_to(io_o[sel][:, None, None] + np.arange(3), (sel.size, 2, 3)).ravel())
+        V.append((pred.d_io[sel] * w_obs[sel][:, :, None]).ravel())
+    for j, (idx, dap) in enumerate(pred.d_ap):
+        if lay.ap_offset[j] < 0 or idx.size == 0:
+            continue
+        n_ap = dap.shape[2]
+        R.append(np.broadcast_to(rows2[idx][:, :, None], (idx.size, 2, n_ap)).ravel())
+        Cc.append(np.broadcast_to(lay.ap_offset[j] + np.arange(n_ap), (idx.size, 2, n_ap)).ravel())
+        V.append((dap * w_obs[idx][:, :, None]).ravel())
+    ncp = lay.n
+    if R:
+        Jc = sp.csr_matrix((np.concatenate(V), (np.concatenate(R), np.concatenate(Cc))), shape=(2 * k, ncp))
+    else:
+        Jc = sp.csr_matrix((2 * k, ncp))
+    free = lay.free_point
+    bp = pred.d_point * w_obs[:, :, None] * free[op][:, None, :]
+    Jp = sp.csr_matrix(
+        (bp.ravel(), (np.broadcast_to(rows2[:, :, None], (k, 2, 3)).ravel(), np.broadcast_to(3 * op[:, None, None] + np.arange(3), (k, 2, 3)).ravel())),
+        shape=(2 * k, 3 * block.n_points),
+    )
+    U = (Jc.T @ Jc).tocsr()
+    W = (Jc.T @ Jp).tocsr()
+    gc = -(Jc.T @ r)
+    m = block.n_points
+    Vb = np.zeros((m, 3, 3))
+    btb = np.einsum("kra,krb->kab", bp, bp).reshape(k, 9)
+    for e in range(9):
+        Vb.reshape(m, 9)[:, e] = np.bincount(op, weights=btb[:, e], minlength=m)
+    rr = r.reshape(k, 2)
+    btr = np.einsum("kra,kr->ka", bp, rr)
+    gp = -np.stack([np.bincount(op, weights=btr[:, a], minlength=m) for a in range(3)], axis=1)
+    cost = float(r @ r)
+    if block.control_point.size:
+        cp = block.control_point
+        wc2 = (w_ctl * free[cp]) ** 2
+        dc = block.X[cp] - block.control_xyz
+        Vb[cp[:, None], [0, 1, 2], [0, 1, 2]] += wc2
+        gp[cp] -= wc2 * dc
+        cost += float(np.sum((dc * w_ctl) ** 2))
+    if block.prior_image.size and lay.eo_offset >= 0:
+        pi = block.prior_image
+        wp2 = w_pri**2
+        dpri = block.C[pi] - block.prior_xyz
+        idx = (lay.eo_offset + 6 * pi[:, None] + np.arange(3)).ravel()
+        U = U + sp.csr_matrix((wp2.ravel(), (idx, idx)), shape=U.shape)
+        gc[idx] -= (wp2 * dpri).ravel()
+        cost += float(np.sum((dpri * w_pri) ** 2))
+    # Constant coordinates: unit diagonal so that their step is zero.
+    fixed = ~free
+    Vb[:, [0, 1, 2], [0, 1, 2]] += fixed
+    gp[fixed] = 0.0
+    return _Normal(U, W, Vb, gc, gp, Jc, Jp, cost)
+
+
+def _block_inv_sparse(vinv: np.ndarray) -> sp.csr_matrix:
+    m = len(vinv)
+    return sp.bsr_matrix((vinv, np.arange(m), np.arange(m + 1)), shape=(3 * m, 3 * m)).tocsr()
+
+
+def _solve(ne: _Normal, lam: float, method: str):
+    """One damped Gauss-Newton step (δc, δp) by the Schur complement on points."""
+    ud = ne.U.diagonal()
+    U = ne.U + sp.diags(lam * ud) if lam > 0 else ne.U
+    Vd = ne.V.copy()
+    if lam > 0:
+        Vd[:, [0, 1, 2], [0, 1, 2]] *= 1.0 + lam
+    Vinv = np.linalg.inv(Vd)
+    vinv_gp = np.einsum("pab,pb->pa", Vinv, ne.gp)
+    if ne.U.shape[0]:
+        Vi = _block_inv_sparse(Vinv)
+        S = (U - ne.W @ Vi @ ne.W.T).tocsc()
+        rhs = ne.gc - ne.W @ vinv_gp.ravel()
+        fac = factor(S, method)
+        dc = fac.solve(rhs)
+        dp = np.einsum("pab,pb->pa", Vinv, ne.gp - (ne.W.T @ dc).reshape(-1, 3))
+    else:
+        S, fac, dc, dp = None, None, np.zeros(0), vinv_gp
+    return dc, dp, S, fac, Vinv
+
+
+def _apply(block: Block, lay: Layout, dc: np.ndarray, dp: np.ndarray) -> Block:
+    changes = {"X": block.X + dp * lay.free_point}
+    if lay.eo_offset >= 0:
+        eo = dc[lay.eo_offset : lay.eo_offset + 6 * block.n_images].reshape(-1, 6)
+        changes["C"] = block.C + eo[:, :3]
+        changes["R"] = block.R @ exp_so3(eo[:, 3:])
+    cams = list(block.cameras)
+    for j, cam in enumerate(cams):
+        new = {}
+        if lay.io_offset[j] >= 0:
+            o = lay.io_offset[j]
+            new.update(c=cam.c + dc[o], x0=cam.x0 + dc[o + 1], y0=cam.y0 + dc[o + 2])
+        if lay.ap_offset[j] >= 0:
+            o = lay.ap_offset[j]
+            new["ap_values"] = cam.ap_values + dc[o : o + cam.ap.n]
+        if new:
+            cams[j] = replace(cam, **new)
+    changes["cameras"] = cams
+    return replace(block, **changes)
+
+
+@dataclass(frozen=True)
+class AdjustmentResult:
+    """Outcome of ``adjust``. Units: image units for σ0 and residuals, ground units for points.
+
+    status / message / success : termination (``TERMINATION_MESSAGES``; success = status > 0)
+    block : the adjusted block (the input is not modified)
+    sigma0 : a-posteriori σ of unit weight, image units (compare with sigma_ref)
+    residuals : (n_obs, 2) v = adjusted − measured, image units
+    normalised_residuals : (n_obs, 2) v / σ_a-priori
+    control_residuals : (n_control, 3) adjusted − given, ground units
+    Qcc : (n, n) cofactor matrix of the reduced unknowns (``layout``), or None
+    point_cov : (n_pt, 3, 3) covariance σ0² Q of every object point, ground units², or None
+    """
+
+    block: Block
+    status: int
+    message: str
+    success: bool
+    iterations: int
+    sigma0: float
+    sigma_ref: float
+    redundancy: int
+    n_observations: int
+    n_unknowns: int
+    residuals: np.ndarray
+    normalised_residuals: np.ndarray
+    control_residuals: np.ndarray
+    layout: Layout
+    Qcc: np.ndarray | None
+    point_cov: np.ndarray | None
+    history: list = field(default_factory=list)
+    datum: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+    solver: str = "auto"
+
+    @property
+    def cov_cc(self) -> np.ndarray | None:
+        return None if self.Qcc is None else self.sigma0**2 * self.Qcc
+
+
+def _point_cofactors(ne: _Normal, Vinv: np.ndarray, Qcc: np.ndarray, chunk: int = 2000) -> np.ndarray:
+    """Q_pp = V⁻¹ + V⁻¹ Wᵀ Qcc W V⁻¹ per point, 3 × 3 blocks, chunked over points."""
+    m = len(Vinv)
+    out = Vinv.copy()
+    if Qcc.size == 0:
+        return out
+    G = (_block_inv_sparse(Vinv) @ ne.W.T).tocsr()  # (3m, n)
+    for s in range(0, m, chunk):
+        e = min(m, s + chunk)
+        g = G[3 * s : 3 * e]
+        h = np.asarray(g @ Qcc)  # (3c, n)
+        gd = g.toarray()
+        out[s:e] += np.einsum("pac,pbc->pab", h.reshape(e - s, 3, -1), gd.reshape(e - s, 3, -1))
+    return out
+
+
+def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResult:
+    """Adjust ``block``; refuse (DatumError / RankDeficientError) when it is not determinable."""
+    t0 = time.perf_counter()
+    opt = options or AdjustOptions()
+    opt.check()
+    block.check()
+    if block.n_obs == 0:
+        raise OptionsError("the block has no image observations")
+    check_datum(block, opt.refine_exterior, opt.refine_points)
+    lay = _layout(block, opt)
+    if block.control_point.size:
+        # Constant (σ = 0) control coordinates start, and stay, at their given values.
+        X0 = block.X.copy()
+        fix = block.control_sigma == 0
+        X0[block.control_point] = np.where(fix, block.control_xyz, X0[block.control_point])
+        block = block.replace(X=X0)
+    sigma_ref = float(np.median(block.obs_sigma))
+    w = _weights(block, sigma_ref)
+    ne = _normal(block, lay, w)
+    # The rank check runs on the undamped reduced matrix of the start values.
+    Vinv0 = np.linalg.inv(ne.V)
+    if lay.n:
+        S0 = (ne.U - ne.W @ _block_inv_sparse(Vinv0) @ ne.W.T).tocsc()
+        rank_check(S0, lay.names, opt.rank_tol, opt.solver)
+    cost = ne.cost
+    lam = opt.initial_damping
+    status, it = 0, 0
+    history = []
+    state = block
+    for it in range(1, opt.max_iterations + 1):
+        accepted = False
+        while lam <= 1e12:
+            dc, dp, _, _, _ = _solve(ne, lam, opt.solver)
+            trial = _apply(state, lay, dc, dp)
+            new_cost, _ = _cost(trial, w)
+            if np.isfinite(new_cost) and new_cost <= cost:
+                accepted = True
+                break
+            lam = max(lam, 1e-9) * 10.0
+        if not accepted:
+            status = -1
+            break
+        jd = ne.Jc @ dc + ne.Jp @ (dp * lay.free_point).ravel()
+        max_move = float(np.max(np.abs(jd), initial=0.0))
+        rel = (cost - new_cost) / max(cost, 1e-300)
+        state, cost = trial, new_cost
+        lam = max(lam / 10.0, 1e-12)
+        history.append({"iteration": it, "cost": cost, "damping": lam, "max_move": max_move / sigma_ref})
+        log.info("iteration %d: cost %.6g, largest step effect %.3g σ, λ %.1e", it, cost, max_move / sigma_ref, lam)
+        ne = _normal(state, lay, w)
+        if max_move <= opt.step_tol * sigma_ref:
+            status = 1
+            break
+        if rel < opt.ftol:
+            status = 2
+            break
+    n_obs = 2 * block.n_obs + int(np.count_nonzero(w[1])) + int(np.count_nonzero(w[2])) * (lay.eo_offset >= 0)
+    n_unk = lay.n + int(lay.free_point.sum())
+    red = n_obs - n_unk
+    cost_final = ne.cost
+    sigma0 = float(np.sqrt(cost_final / red)) if red > 0 else float("nan")
+    pred = predict(state)
+    v = pred.xy - block.obs_xy
+    Qcc = point_cov = None
+    if opt.covariance:
+        Vinv = np.linalg.inv(ne.V)
+        if lay.n:
+            S = (ne.U - ne.W @ _block_inv_sparse(Vinv) @ ne.W.T).tocsc()
+            Qcc = factor(S, opt.solver).inverse()
+        else:
+            Qcc = np.zeros((0, 0))
+        point_cov = _point_cofactors(ne, Vinv, Qcc) * sigma0**2
+        point_cov[~lay.free_point.any(axis=1)] = 0.0
+        point_cov *= lay.free_point[:, :, None] & lay.free_point[:, None, :]
+    ctl = state.X[block.control_point] - block.control_xyz if block.control_point.size else np.zeros((0, 3))
+    return AdjustmentResult(
+        block=state,
+        status=status,
+        message=TERMINATION_MESSAGES[status],
+        success=status > 0,
+        iterations=it,
+        sigma0=sigma0,
+        sigma_ref=sigma_ref,
+        redundancy=int(red),
+        n_observations=int(n_obs),
+        n_unknowns=int(n_unk),
+        residuals=v,
+        normalised_residuals=v / block.obs_sigma,
+        control_residuals=ctl,
+        layout=lay,
+        Qcc=Qcc,
+        point_cov=point_cov,
+        history=history,
+        datum=describe_datum(block),
+        wall_s=time.perf_counter() - t0,
+        solver=opt.solver,
+    )
