@@ -28,7 +28,7 @@ from .linalg import factor, rank_check
 from .model import predict
 from .rotation import exp_so3
 
-__all__ = ["AdjustOptions", "AdjustmentResult", "Layout", "adjust", "TERMINATION_MESSAGES"]
+__all__ = ["AdjustOptions", "AdjustmentResult", "Layout", "adjust", "linearise", "TERMINATION_MESSAGES"]
 
 log = logging.getLogger("orthoap")
 
@@ -433,3 +433,32 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         wall_s=time.perf_counter() - t0,
         solver=opt.solver,
     )
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """The weighted design matrix at a state: A = [Jc | Jp] (rows: 2 per observation, x then y).
+
+    Jc columns follow ``layout.names``; Jp columns are the point coordinates
+    (3 per point, X Y Z), zero for constant coordinates. Rows are weighted by
+    σ_ref / σ, so P = I in this form. ``residual`` is the weighted
+    (predicted − measured) vector. Control and prior pseudo-observations are
+    not included (the study's blocks hold control fixed).
+    """
+
+    Jc: sp.csr_matrix
+    Jp: sp.csr_matrix
+    residual: np.ndarray
+    layout: Layout
+    sigma_ref: float
+
+
+def linearise(block: Block, options: AdjustOptions | None = None) -> Linearisation:
+    """The weighted design matrix of ``block`` at its current state (for analytic studies)."""
+    opt = options or AdjustOptions()
+    lay = _layout(block, opt)
+    sigma_ref = float(np.median(block.obs_sigma))
+    w = _weights(block, sigma_ref)
+    ne = _normal(block, lay, w)
+    r = ((predict(block).xy - block.obs_xy) * w[0]).ravel()
+    return Linearisation(ne.Jc, ne.Jp, r, lay, sigma_ref)

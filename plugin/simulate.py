@@ -133,7 +133,7 @@ def _control_layout(spec: SimulationSpec, xy: np.ndarray, B: float, A: float):
     xs = np.arange(x0, x1 + 1e-6, step_x)
     if xs[-1] < x1 - 1e-6:
         xs = np.append(xs, x1)
-    ys = np.arange(y0, y1 + 1e-6, A if spec.control == "perimeter" else A / 2)
+    ys = np.arange(y0, y1 + 1e-6, A / 2)
     if ys[-1] < y1 - 1e-6:
         ys = np.append(ys, y1)
     targets = [(x, y0) for x in xs] + [(x, y1) for x in xs] + [(x0, y) for y in ys] + [(x1, y) for y in ys]

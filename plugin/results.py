@@ -1,0 +1,159 @@
+"""The result as a JSON-ready dict (statistics first; reports render only from this).
+
+Keys carry their units (``_m``, ``_deg``, ``_arcmin``) or state them in
+``units``. ``schema_version`` changes when a key changes meaning.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+import numpy as np
+
+from .adjustment import AdjustmentResult
+from .statistics import ap_table, check_differences, f_test, orientation_table, point_sigmas, ts_test, unit_scale_um
+
+__all__ = ["SCHEMA_VERSION", "result_to_dict", "write_json"]
+
+SCHEMA_VERSION = "1.0"
+
+
+def _num(x):
+    if isinstance(x, dict):
+        return {k: _num(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_num(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _num(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return None if not np.isfinite(x) else float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def result_to_dict(res: AdjustmentResult, alpha: float = 0.05, ts_k: int = 3, extra: dict | None = None) -> dict:
+    """Everything a script or a report needs, as plain JSON types (NaN → null)."""
+    blk = res.block
+    um = unit_scale_um(blk.image_units)
+    aps = ap_table(res, alpha)
+    chk = check_differences(res)
+    ts = ts_test(res, ts_k)
+    eo = orientation_table(res)
+    ps = point_sigmas(res)
+    ap_sets = sorted({c.ap.name for c in blk.cameras})
+    out = {
+        "schema_version": SCHEMA_VERSION,
+        "status": res.status,
+        "message": res.message,
+        "success": res.success,
+        "units": {
+            "image": blk.image_units,
+            "ground": blk.ground_units,
+            "sigma0": blk.image_units,
+            "ap": blk.image_units,
+            "angles": "deg",
+            "angle_sigma": "arcmin",
+        },
+        "conventions": {
+            "image_axes": "x along the flight, y up (right-handed photo frame), relative to the principal point",
+            "flight_axis": blk.meta.get("flight_axis", "x"),
+            "rotation": "R = R_phi R_omega R_kappa, image-to-object (orthoap.rotation)",
+            "residual": "v = adjusted - measured",
+            "ap_normalisation": "x_bar = x / b, y_bar = y / b, b the image base of each camera",
+        },
+        "sigma0": res.sigma0,
+        "sigma0_um": res.sigma0 * um if um else None,
+        "sigma_ref": res.sigma_ref,
+        "redundancy": res.redundancy,
+        "n_observations": res.n_observations,
+        "n_unknowns": res.n_unknowns,
+        "iterations": res.iterations,
+        "wall_s": res.wall_s,
+        "ap_set": ap_sets[0] if len(ap_sets) == 1 else ap_sets,
+        "cameras": [
+            {
+                "name": c.name,
+                "c": c.c,
+                "x0": c.x0,
+                "y0": c.y0,
+                "width": c.width,
+                "height": c.height,
+                "ap_set": c.ap.name,
+                "base": c.ap.base,
+            }
+            for c in blk.cameras
+        ],
+        "ap": aps,
+        "f_test": [dict(camera=blk.cameras[j].name, **f_test(res, camera=j)) for j in range(len(blk.cameras)) if blk.cameras[j].ap.n],
+        "check": {"n": chk["n"], "rmse": chk["rmse"], "max_abs": chk["max_abs"], "units": blk.ground_units},
+        "check_points": [
+            {"id": i, "dx": d[0], "dy": d[1], "dz": d[2]} for i, d in zip(chk["ids"], chk["diff"].tolist())
+        ],
+        "control": {
+            "n": int(len(blk.control_point)),
+            "rmse": {
+                a: float(np.sqrt(np.mean(res.control_residuals[m, i] ** 2))) if (m := np.isfinite(blk.control_sigma[:, i]) & (blk.control_sigma[:, i] > 0)).any() else None
+                for i, a in enumerate("xyz")
+            },
+        },
+        "residuals": {
+            "rms_x": float(np.sqrt(np.mean(res.residuals[:, 0] ** 2))),
+            "rms_y": float(np.sqrt(np.mean(res.residuals[:, 1] ** 2))),
+            "max_abs_normalised": float(np.max(np.abs(res.normalised_residuals))),
+        },
+        "ts": {k: ts[k] for k in ("convention", "k", "x", "y", "all", "max_abs_mean")}
+        | {"cell_mean": ts["cell_mean"], "cell_count": ts["cell_count"]},
+        "datum": res.datum,
+        "images": [
+            {
+                "id": str(blk.image_ids[i]),
+                "X": eo["C"][i, 0],
+                "Y": eo["C"][i, 1],
+                "Z": eo["C"][i, 2],
+                "phi_deg": eo["opk_deg"][i, 0],
+                "omega_deg": eo["opk_deg"][i, 1],
+                "kappa_deg": eo["opk_deg"][i, 2],
+                **(
+                    {
+                        "sigma_X": eo["sigma_C"][i, 0],
+                        "sigma_Y": eo["sigma_C"][i, 1],
+                        "sigma_Z": eo["sigma_C"][i, 2],
+                        "sigma_phi_arcmin": eo["sigma_opk_arcmin"][i, 0],
+                        "sigma_omega_arcmin": eo["sigma_opk_arcmin"][i, 1],
+                        "sigma_kappa_arcmin": eo["sigma_opk_arcmin"][i, 2],
+                    }
+                    if eo["sigma_C"] is not None
+                    else {}
+                ),
+            }
+            for i in range(blk.n_images)
+        ],
+        "points_sigma_rms": (
+            {a: float(np.sqrt(np.mean(ps[:, i] ** 2))) for i, a in enumerate("xyz")} if ps is not None else None
+        ),
+        "history": res.history,
+    }
+    if extra:
+        out.update(extra)
+    return _num(out)
+
+
+def write_json(obj: dict, path: str) -> None:
+    """Write JSON atomically (temporary file in the same folder, then rename)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".orthoap-", suffix=".json", dir=folder)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=1, allow_nan=False)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
