@@ -108,7 +108,9 @@ def _manifest(path: Path) -> dict:
         if key == "format":
             _need(tok, 3, 3, path, n, "'format orthoap-frame 1'")
             if tok[1] != FORMAT_TAG or tok[2] != "1":
-                raise AdapterError(f"unsupported format {tok[1]} {tok[2]}; this reader knows {FORMAT_TAG} 1", str(path), n)
+                raise AdapterError(
+                    f"unsupported format {tok[1]} {tok[2]}; this reader knows {FORMAT_TAG} 1", str(path), n
+                )
             tag = tok
         elif key in meta:
             _need(tok, 2, 2, path, n, f"'{key} VALUE'")
@@ -204,7 +206,9 @@ def read_frame_block(folder) -> Block:
             raise AdapterError("σ of image coordinates must be positive", str(p), n)
         key = (tok[0], tok[1])
         if key in seen_pairs:
-            raise AdapterError(f"point {tok[1]} is measured twice in photo {tok[0]} (first on line {seen_pairs[key]})", str(p), n)
+            raise AdapterError(
+                f"point {tok[1]} is measured twice in photo {tok[0]} (first on line {seen_pairs[key]})", str(p), n
+            )
         seen_pairs[key] = n
         oi.append(img_index[tok[0]])
         op.append(pt_index.setdefault(tok[1], len(pt_index)))
@@ -331,7 +335,11 @@ def write_frame_block(block: Block, folder, points: bool = True) -> None:
         folder / "cameras.txt",
         ["# camera_id c x0 y0 width height base ap_set"]
         + [
-            " ".join([c.name] + [_fmt(v) for v in (c.c, c.x0, c.y0, c.width, c.height, c.ap.base)] + [c.ap.name if c.ap.name in AP_SET_NAMES else "none"])
+            " ".join(
+                [c.name]
+                + [_fmt(v) for v in (c.c, c.x0, c.y0, c.width, c.height, c.ap.base)]
+                + [c.ap.name if c.ap.name in AP_SET_NAMES else "none"]
+            )
             for c in block.cameras
         ],
     )
@@ -340,7 +348,10 @@ def write_frame_block(block: Block, folder, points: bool = True) -> None:
         folder / "photos.txt",
         ["# photo_id camera_id X Y Z phi omega kappa (deg; R = R_phi R_omega R_kappa, image-to-object)"]
         + [
-            " ".join([str(block.image_ids[i]), block.cameras[block.image_camera[i]].name] + [_fmt(v) for v in (*block.C[i], *opk[i])])
+            " ".join(
+                [str(block.image_ids[i]), block.cameras[block.image_camera[i]].name]
+                + [_fmt(v) for v in (*block.C[i], *opk[i])]
+            )
             for i in range(block.n_images)
         ],
     )
@@ -349,8 +360,10 @@ def write_frame_block(block: Block, folder, points: bool = True) -> None:
         folder / "image_coords.txt",
         ["# photo_id point_id x y sigma_x sigma_y (image units, x along flight, y up)"]
         + [
-            f"{block.image_ids[block.obs_image[k]]} {block.point_ids[block.obs_point[k]]} "
-            f"{_fmt(block.obs_xy[k, 0])} {_fmt(block.obs_xy[k, 1])} {_fmt(block.obs_sigma[k, 0])} {_fmt(block.obs_sigma[k, 1])}"
+            " ".join(
+                [str(block.image_ids[block.obs_image[k]]), str(block.point_ids[block.obs_point[k]])]
+                + [_fmt(v) for v in (*block.obs_xy[k], *block.obs_sigma[k])]
+            )
             for k in order
         ],
     )
@@ -365,12 +378,16 @@ def write_frame_block(block: Block, folder, points: bool = True) -> None:
     _write_text(
         folder / "check.txt",
         ["# point_id X Y Z (known, never used in the adjustment)"]
-        + [f"{block.point_ids[i]} {_fmt(x[0])} {_fmt(x[1])} {_fmt(x[2])}" for i, x in zip(block.check_point, block.check_xyz)],
+        + [
+            f"{block.point_ids[i]} {_fmt(x[0])} {_fmt(x[1])} {_fmt(x[2])}"
+            for i, x in zip(block.check_point, block.check_xyz)
+        ],
     )
     if points:
         _write_text(
             folder / "points.txt",
-            ["# point_id X Y Z (approximate)"] + [f"{block.point_ids[i]} {_fmt(x[0])} {_fmt(x[1])} {_fmt(x[2])}" for i, x in enumerate(block.X)],
+            ["# point_id X Y Z (approximate)"]
+            + [f"{block.point_ids[i]} {_fmt(x[0])} {_fmt(x[1])} {_fmt(x[2])}" for i, x in enumerate(block.X)],
         )
     if block.prior_image.size:
         _write_text(
@@ -421,7 +438,10 @@ def read_patb(im_path, con_path, frame_folder, kind: str = "full", sigma=None) -
     sigma = sigma or meta["default_sigma"] or {"mm": 0.003, "um": 3.0, "px": 0.5}[units]
     photos = _read_patb_im(im_path)
     known_photos = {tok[0] for _, tok in _rows(frame_folder / "photos.txt")}
-    pps = {tok[0]: _floats(tok[2:4], frame_folder / "cameras.txt", n, "camera") for n, tok in _rows(frame_folder / "cameras.txt")}
+    pps = {
+        tok[0]: _floats(tok[2:4], frame_folder / "cameras.txt", n, "camera")
+        for n, tok in _rows(frame_folder / "cameras.txt")
+    }
     photo_cam = {tok[0]: tok[1] for _, tok in _rows(frame_folder / "photos.txt")}
     con = []
     for n, tok in _rows(con_path):

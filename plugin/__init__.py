@@ -6,8 +6,8 @@ statistics and a block simulator. See ``shared/spec/ap-models.md`` for the
 mathematics and the README for conventions.
 """
 
-from .ap import AP_SET_NAMES, APSet, ap_set, standard_grid
 from .adjustment import AdjustmentResult, AdjustOptions, Layout, adjust
+from .ap import AP_SET_NAMES, APSet, ap_set, standard_grid
 from .block import Block, control_sigma, with_ap_set
 from .camera import Camera
 from .errors import AdapterError, BlockError, DatumError, OptionsError, OrthoapError, RankDeficientError

@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from .block import Block
 from .datum import check_datum, describe_datum
-from .errors import OptionsError
+from .errors import OptionsError, RankDeficientError
 from .linalg import factor, rank_check
 from .model import predict
 from .rotation import exp_so3
@@ -145,8 +145,16 @@ class _Normal:
 
 def _weights(block: Block, sigma_ref: float):
     w_obs = sigma_ref / block.obs_sigma
-    w_ctl = np.where(np.isfinite(block.control_sigma) & (block.control_sigma > 0), sigma_ref / np.where(block.control_sigma > 0, block.control_sigma, 1.0), 0.0)
-    w_pri = np.where(np.isfinite(block.prior_sigma) & (block.prior_sigma > 0), sigma_ref / np.where(block.prior_sigma > 0, block.prior_sigma, 1.0), 0.0)
+    w_ctl = np.where(
+        np.isfinite(block.control_sigma) & (block.control_sigma > 0),
+        sigma_ref / np.where(block.control_sigma > 0, block.control_sigma, 1.0),
+        0.0,
+    )
+    w_pri = np.where(
+        np.isfinite(block.prior_sigma) & (block.prior_sigma > 0),
+        sigma_ref / np.where(block.prior_sigma > 0, block.prior_sigma, 1.0),
+        0.0,
+    )
     return w_obs, w_ctl, w_pri
 
 
@@ -196,7 +204,13 @@ def _normal(block: Block, lay: Layout, w) -> _Normal:
     free = lay.free_point
     bp = pred.d_point * w_obs[:, :, None] * free[op][:, None, :]
     Jp = sp.csr_matrix(
-        (bp.ravel(), (np.broadcast_to(rows2[:, :, None], (k, 2, 3)).ravel(), np.broadcast_to(3 * op[:, None, None] + np.arange(3), (k, 2, 3)).ravel())),
+        (
+            bp.ravel(),
+            (
+                np.broadcast_to(rows2[:, :, None], (k, 2, 3)).ravel(),
+                np.broadcast_to(3 * op[:, None, None] + np.arange(3), (k, 2, 3)).ravel(),
+            ),
+        ),
         shape=(2 * k, 3 * block.n_points),
     )
     U = (Jc.T @ Jc).tocsr()
@@ -336,6 +350,12 @@ def _point_cofactors(ne: _Normal, Vinv: np.ndarray, Qcc: np.ndarray, chunk: int 
     return out
 
 
+def _rank_check_at(ne: _Normal, lay: Layout, opt: AdjustOptions) -> None:
+    if lay.n:
+        S = (ne.U - ne.W @ _block_inv_sparse(np.linalg.inv(ne.V)) @ ne.W.T).tocsc()
+        rank_check(S, lay.names, opt.rank_tol, opt.solver)
+
+
 def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResult:
     """Adjust ``block``; refuse (DatumError / RankDeficientError) when it is not determinable."""
     t0 = time.perf_counter()
@@ -355,11 +375,8 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
     sigma_ref = float(np.median(block.obs_sigma))
     w = _weights(block, sigma_ref)
     ne = _normal(block, lay, w)
-    # The rank check runs on the undamped reduced matrix of the start values.
-    Vinv0 = np.linalg.inv(ne.V)
-    if lay.n:
-        S0 = (ne.U - ne.W @ _block_inv_sparse(Vinv0) @ ne.W.T).tocsc()
-        rank_check(S0, lay.names, opt.rank_tol, opt.solver)
+    # The rank check runs on the undamped reduced matrix of the start values, and again at the end.
+    _rank_check_at(ne, lay, opt)
     cost = ne.cost
     lam = opt.initial_damping
     status, it = 0, 0
@@ -368,7 +385,11 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
     for it in range(1, opt.max_iterations + 1):
         accepted = False
         while lam <= 1e12:
-            dc, dp, _, _, _ = _solve(ne, lam, opt.solver)
+            try:
+                dc, dp, _, _, _ = _solve(ne, lam, opt.solver)
+            except RankDeficientError:
+                _rank_check_at(ne, lay, opt)  # names the unknowns when it can
+                raise
             trial = _apply(state, lay, dc, dp)
             new_cost, _ = _cost(trial, w)
             if np.isfinite(new_cost) and new_cost <= cost:
@@ -404,6 +425,7 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         Vinv = np.linalg.inv(ne.V)
         if lay.n:
             S = (ne.U - ne.W @ _block_inv_sparse(Vinv) @ ne.W.T).tocsc()
+            rank_check(S, lay.names, opt.rank_tol, opt.solver)
             Qcc = factor(S, opt.solver).inverse()
         else:
             Qcc = np.zeros((0, 0))

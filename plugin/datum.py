@@ -22,7 +22,9 @@ def _control_sets(block: Block):
     seen = rays[block.control_point] > 0 if block.control_point.size else np.zeros(0, bool)
     pts = block.control_xyz[seen]
     sig = block.control_sigma[seen]
-    plan = np.vstack([pts[np.isfinite(sig[:, :2]).all(axis=1)], block.prior_xyz[np.isfinite(block.prior_sigma[:, :2]).all(axis=1)]])
+    plan = np.vstack(
+        [pts[np.isfinite(sig[:, :2]).all(axis=1)], block.prior_xyz[np.isfinite(block.prior_sigma[:, :2]).all(axis=1)]]
+    )
     height = np.vstack([pts[np.isfinite(sig[:, 2])], block.prior_xyz[np.isfinite(block.prior_sigma[:, 2])]])
     return plan, height
 

@@ -84,7 +84,10 @@ def rank_check(a, names: list[str], tol: float, method: str = "auto") -> None:
     else:
         dm = sp.diags(s)
         lu = spla.splu(
-            sp.csc_matrix(dm @ a @ dm), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+            sp.csc_matrix(dm @ a @ dm),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
         )
         u = np.abs(lu.U.diagonal())
         orig = np.argsort(lu.perm_c)

@@ -89,7 +89,11 @@ def result_to_dict(res: AdjustmentResult, alpha: float = 0.05, ts_k: int = 3, ex
             for c in blk.cameras
         ],
         "ap": aps,
-        "f_test": [dict(camera=blk.cameras[j].name, **f_test(res, camera=j)) for j in range(len(blk.cameras)) if blk.cameras[j].ap.n],
+        "f_test": [
+            dict(camera=blk.cameras[j].name, **f_test(res, camera=j))
+            for j in range(len(blk.cameras))
+            if blk.cameras[j].ap.n
+        ],
         "check": {"n": chk["n"], "rmse": chk["rmse"], "max_abs": chk["max_abs"], "units": blk.ground_units},
         "check_points": [
             {"id": i, "dx": d[0], "dy": d[1], "dz": d[2]} for i, d in zip(chk["ids"], chk["diff"].tolist())
@@ -97,7 +101,9 @@ def result_to_dict(res: AdjustmentResult, alpha: float = 0.05, ts_k: int = 3, ex
         "control": {
             "n": int(len(blk.control_point)),
             "rmse": {
-                a: float(np.sqrt(np.mean(res.control_residuals[m, i] ** 2))) if (m := np.isfinite(blk.control_sigma[:, i]) & (blk.control_sigma[:, i] > 0)).any() else None
+                a: float(np.sqrt(np.mean(res.control_residuals[m, i] ** 2)))
+                if (m := np.isfinite(blk.control_sigma[:, i]) & (blk.control_sigma[:, i] > 0)).any()
+                else None
                 for i, a in enumerate("xyz")
             },
         },

@@ -199,7 +199,9 @@ def simulate_block(spec: SimulationSpec | None = None) -> Simulation:
 
     full, height = _control_layout(spec, Xw[:, :2], B, A)
     ctl = np.array(full + height, dtype=np.int64)
-    csig = np.array([control_sigma("full", 0, 0)] * len(full) + [control_sigma("height", 0, 0)] * len(height)).reshape(-1, 3)
+    csig = np.array([control_sigma("full", 0, 0)] * len(full) + [control_sigma("height", 0, 0)] * len(height)).reshape(
+        -1, 3
+    )
     check = np.setdiff1d(np.arange(len(Xw)), ctl)
     image_ids = np.array([f"{s + 1}{q + 1:03d}" for s, q in zip(si.ravel(), pj.ravel())], dtype=object)
     point_ids = np.array([f"P{i + 1:05d}" for i in range(len(Xw))], dtype=object)

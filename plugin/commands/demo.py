@@ -37,5 +37,8 @@ def run(a: argparse.Namespace) -> int:
     print(f"{'AP set':10s} {'sigma0 µm':>10s} {'RMSE X m':>9s} {'RMSE Y m':>9s} {'RMSE Z m':>9s} {'TS':>6s}")
     for name, s0, x, y, z, ts, _ in rows:
         print(f"{name:10s} {s0:10.2f} {x:9.3f} {y:9.3f} {z:9.3f} {ts:6.2f}")
-    print("Ebner APs (µm): " + ", ".join(f"{a['name']} {a['value'] * 1000:+.1f}±{a['sigma'] * 1000:.1f}" for a in rows[1][6]))
+    print(
+        "Ebner APs (µm): "
+        + ", ".join(f"{a['name']} {a['value'] * 1000:+.1f}±{a['sigma'] * 1000:.1f}" for a in rows[1][6])
+    )
     return 0

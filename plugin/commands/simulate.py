@@ -76,6 +76,7 @@ def run(a: argparse.Namespace) -> int:
     b = sim.block
     print(
         f"wrote {a.out}: {b.n_images} photos, {b.n_points} points, {b.n_obs} image points, "
-        f"{len(b.control_point)} control and {len(b.check_point)} check points; injected {sim.injected or 'nothing'} (mm)"
+        f"{len(b.control_point)} control and {len(b.check_point)} check points;"
+        f" injected {sim.injected or 'nothing'} (mm)"
     )
     return 0
