@@ -97,8 +97,9 @@ def _single_conclusions(cases: dict, value: float, label: str) -> list[str]:
     ]
     if weak:
         out.append(
-            f"{label}: {_names(weak)} exceed TS {TS_LIMIT:g} only because the data are noise-free: their largest "
-            f"sub-area mean residual is below {lim:g} µm and would vanish in any real image noise."
+            f"{label}: TS exceeds {TS_LIMIT:g} for {_names(weak)} only because the data are noise-free (TS is "
+            f"scale-free): the largest sub-area mean residual there is below {lim:g} µm and would be lost in any "
+            "real image noise."
         )
     return out
 
