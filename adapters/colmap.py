@@ -1,0 +1,625 @@
+"""COLMAP models ↔ orthoap blocks, through pycolmap: import, export, undistortion.
+
+Frames. COLMAP's camera frame has x right, y down, z forward; orthoap's has x
+right, y up, z back out of the lens, so p_orthoap = D p_colmap with
+D = diag(1, -1, -1). The image-to-object rotation is R = R_world_from_cam · D
+and C is the projection centre. Pixels (u right, v down) map to image
+coordinates relative to the principal point (cx, cy) as
+
+    x = u - cx,   y = -(v - cy)                    (spec §1; units "px")
+
+with the principal distance c = fx. Two ways to treat the imported camera's
+own distortion (``distortion=``):
+
+``"remove"`` (default)
+    Every observation is undistorted with pycolmap's camera model first
+    (``Camera.cam_from_img``, polished by Newton steps to machine precision),
+    giving ideal coordinates x = fx · x_n, y = -fx · y_n of the normalised
+    ray (x_n, y_n) = (X/Z, Y/Z). The APs then model what COLMAP's model left.
+    fx ≠ fy (PINHOLE, OPENCV ...) needs no special care: the normalised ray
+    absorbs it.
+``"replace"``
+    The raw pixels are used (x = u - cx, y = -(v - cy) · fx / fy, so that both
+    axes are in units of fx) and the APs replace COLMAP's distortion model.
+
+The default is the one with the better check-point RMS on the test data
+(see the report of ``orthoap compare``): removing COLMAP's radial model keeps
+its r³ term, which Ebner's set (degree 2 per coordinate) cannot represent.
+
+Flight axis and image base. ``flight_geometry`` looks at the displacements of
+consecutive projection centres (images in name order) in each image's own
+frame: the axis that their median direction (doubled-angle mean, so forward
+and backward strips agree) runs along is the flight axis, recorded in
+``block.meta["flight_axis"]`` ("x" or "y"). The image coordinates are not
+swapped: Ebner's and Grün's sets map onto themselves under x ↔ y (spec §1),
+so the adjustment is the same either way; reports use the recorded axis to
+relabel. The image base b is the median length of those displacements at
+image scale (|ΔC| · c / depth of the image's points), unless given.
+
+The block keeps what export needs in ``block.meta["colmap"]``: source
+camera models and parameters, COLMAP image and point ids, each observation's
+point2D index and every image's full keypoint list (untriangulated ones too),
+so that COLMAP → block → COLMAP reproduces the model.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import cv2  # noqa: F401  (import before pycolmap: see shared/notes/pycolmap-4.2.md)
+import numpy as np
+import pycolmap
+
+from orthoap.ap import ap_set
+from orthoap.block import Block
+from orthoap.camera import Camera
+from orthoap.errors import AdapterError, OptionsError
+
+__all__ = [
+    "DISTORTION_MODES",
+    "DEFAULT_DISTORTION",
+    "is_colmap_model",
+    "read_reconstruction",
+    "read_colmap",
+    "block_from_reconstruction",
+    "flight_geometry",
+    "frame_from_pixels",
+    "pixels_from_frame",
+    "reconstruction_from_block",
+    "fit_colmap_camera",
+    "write_reconstruction",
+    "undistortion_maps",
+    "undistort_images",
+    "D",
+]
+
+log = logging.getLogger("orthoap")
+
+DISTORTION_MODES = ("remove", "replace")
+DEFAULT_DISTORTION = "remove"
+D = np.diag([1.0, -1.0, -1.0])
+_FILES = ("cameras", "images", "points3D")
+
+
+# ---------------------------------------------------------------- reading
+
+
+def is_colmap_model(folder) -> bool:
+    """True when ``folder`` holds cameras, images and points3D (.bin or .txt)."""
+    p = Path(folder)
+    return p.is_dir() and all(((p / f"{n}.bin").is_file() or (p / f"{n}.txt").is_file()) for n in _FILES)
+
+
+def read_reconstruction(folder) -> pycolmap.Reconstruction:
+    """Read a COLMAP model folder (binary preferred, else text) with a typed error."""
+    p = Path(folder)
+    if not p.is_dir():
+        raise AdapterError("is not a folder; give the COLMAP model folder (with cameras.bin, images.bin, ...)", str(p))
+    missing = [n for n in _FILES if not ((p / f"{n}.bin").is_file() or (p / f"{n}.txt").is_file())]
+    if missing:
+        raise AdapterError(
+            f"is not a COLMAP model: {', '.join(missing)} (.bin or .txt) missing; point to the sparse/N folder",
+            str(p),
+        )
+    try:
+        rec = pycolmap.Reconstruction(str(p))
+    except Exception as exc:  # pycolmap raises plain RuntimeError / ValueError
+        raise AdapterError(f"pycolmap cannot read this model ({exc})", str(p)) from exc
+    if rec.num_reg_images() == 0:
+        raise AdapterError("the model has no registered image", str(p))
+    return rec
+
+
+def _intrinsics(cam: pycolmap.Camera) -> tuple[float, float, float, float]:
+    p = np.asarray(cam.params, float)
+    fi = list(cam.focal_length_idxs())
+    fx = float(p[fi[0]])
+    fy = float(p[fi[1]]) if len(fi) > 1 else fx
+    cx, cy = (float(p[i]) for i in cam.principal_point_idxs())
+    return fx, fy, cx, cy
+
+
+def _undistort_precise(cam: pycolmap.Camera, uv: np.ndarray, steps: int = 2) -> np.ndarray:
+    """Normalised rays (x_n, y_n) of pixels: pycolmap's undistortion, then Newton steps on img_from_cam."""
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    if uv.size == 0:
+        return np.zeros((0, 2))
+    n = np.asarray(cam.cam_from_img(uv), float)
+    if not np.asarray(cam.extra_params_idxs()).size:
+        return n
+    h = 1e-7
+
+    def img(nn):
+        return np.asarray(cam.img_from_cam(np.column_stack([nn, np.ones(len(nn))]), check_cheirality=False))
+
+    for _ in range(steps):
+        f0 = img(n)
+        r = f0 - uv
+        jx = (img(n + [h, 0.0]) - f0) / h
+        jy = (img(n + [0.0, h]) - f0) / h
+        det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
+        dn0 = (jy[:, 1] * r[:, 0] - jy[:, 0] * r[:, 1]) / det
+        dn1 = (-jx[:, 1] * r[:, 0] + jx[:, 0] * r[:, 1]) / det
+        n = n - np.column_stack([dn0, dn1])
+    return n
+
+
+def frame_from_pixels(cam: pycolmap.Camera, uv: np.ndarray, distortion: str) -> np.ndarray:
+    """orthoap image coordinates (relative to the PP, y up, px) of COLMAP pixels (N, 2)."""
+    fx, fy, cx, cy = _intrinsics(cam)
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    if distortion == "remove":
+        n = _undistort_precise(cam, uv)
+        return np.column_stack([fx * n[:, 0], -fx * n[:, 1]])
+    if distortion == "replace":
+        return np.column_stack([uv[:, 0] - cx, -(uv[:, 1] - cy) * (fx / fy)])
+    raise OptionsError(f"distortion must be one of {DISTORTION_MODES}, got {distortion!r}")
+
+
+def pixels_from_frame(cam: pycolmap.Camera, xy: np.ndarray, distortion: str) -> np.ndarray:
+    """Inverse of ``frame_from_pixels``."""
+    fx, fy, cx, cy = _intrinsics(cam)
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    if distortion == "remove":
+        if xy.size == 0:
+            return np.zeros((0, 2))
+        rays = np.column_stack([xy[:, 0] / fx, -xy[:, 1] / fx, np.ones(len(xy))])
+        return np.asarray(cam.img_from_cam(rays, check_cheirality=False), float)
+    if distortion == "replace":
+        return np.column_stack([xy[:, 0] + cx, cy - xy[:, 1] * (fy / fx)])
+    raise OptionsError(f"distortion must be one of {DISTORTION_MODES}, got {distortion!r}")
+
+
+def _pose_arrays(images) -> tuple[np.ndarray, np.ndarray]:
+    """(R image-to-object (n, 3, 3), C (n, 3)) from COLMAP images."""
+    rcw = np.array([im.cam_from_world().rotation.matrix() for im in images])
+    t = np.array([im.cam_from_world().translation for im in images])
+    C = -np.einsum("nji,nj->ni", rcw, t)
+    R = np.transpose(rcw, (0, 2, 1)) @ D
+    return R, C
+
+
+def _cam_from_world(R: np.ndarray, C: np.ndarray) -> pycolmap.Rigid3d:
+    rcw = D @ R.T
+    return pycolmap.Rigid3d(pycolmap.Rotation3d(rcw), -rcw @ C)
+
+
+def block_from_reconstruction(
+    rec: pycolmap.Reconstruction,
+    distortion: str = DEFAULT_DISTORTION,
+    sigma_px: float = 0.5,
+    base: float | None = None,
+    source: str = "",
+) -> Block:
+    """A block (image units px, model units) holding every registered image, point and observation.
+
+    ``sigma_px``: a-priori σ of the tie-point coordinates. ``base``: image base b
+    in px (default: from the block geometry, ``flight_geometry``).
+    """
+    if distortion not in DISTORTION_MODES:
+        raise OptionsError(f"distortion must be one of {DISTORTION_MODES}, got {distortion!r}")
+    if not sigma_px > 0:
+        raise OptionsError(f"the tie-point σ must be positive, got {sigma_px}")
+    img_ids = sorted(i for i in rec.reg_image_ids())
+    images = [rec.images[i] for i in img_ids]
+    cam_ids = sorted({im.camera_id for im in images})
+    cam_index = {c: k for k, c in enumerate(cam_ids)}
+    pids = np.array(sorted(rec.point3D_ids()), dtype=np.int64)
+    X = np.array([rec.points3D[int(p)].xyz for p in pids]).reshape(-1, 3)
+    rgb = np.array([rec.points3D[int(p)].color for p in pids], dtype=np.uint8).reshape(-1, 3)
+    keypoints, oi, op, o2, xy_parts = [], [], [], [], []
+    for j, im in enumerate(images):
+        pts = im.points2D
+        uv = np.array([p.xy for p in pts], float).reshape(-1, 2)
+        p3 = np.array([p.point3D_id for p in pts], dtype=np.uint64)
+        keypoints.append(uv)
+        has = np.flatnonzero(p3 != np.uint64(pycolmap.INVALID_POINT3D_ID))
+        cam = rec.cameras[im.camera_id]
+        xy_parts.append(frame_from_pixels(cam, uv[has], distortion))
+        oi.append(np.full(has.size, j, np.int64))
+        op.append(p3[has].astype(np.int64))
+        o2.append(has.astype(np.int64))
+    oi = np.concatenate(oi) if oi else np.zeros(0, np.int64)
+    op3 = np.concatenate(op) if op else np.zeros(0, np.int64)
+    o2 = np.concatenate(o2) if o2 else np.zeros(0, np.int64)
+    xy = np.vstack(xy_parts) if xy_parts else np.zeros((0, 2))
+    opi = np.searchsorted(pids, op3)
+    if op3.size and (np.any(opi >= len(pids)) or np.any(pids[np.minimum(opi, len(pids) - 1)] != op3)):
+        raise AdapterError("an image observes a 3D point the model does not hold (corrupt model)", source or None)
+    R, C = _pose_arrays(images)
+    cameras = []
+    for cid in cam_ids:
+        cam = rec.cameras[cid]
+        fx, fy, _, _ = _intrinsics(cam)
+        s = 1.0 if distortion == "remove" else fx / fy
+        cameras.append(
+            Camera(
+                f"camera{cid}", fx, 0.0, 0.0, float(cam.width), float(cam.height) * s, ap_set("none", 1.0), units="px"
+            )
+        )
+    meta_cams = [
+        {
+            "camera_id": int(c),
+            "model": rec.cameras[c].model.name,
+            "width": int(rec.cameras[c].width),
+            "height": int(rec.cameras[c].height),
+            "params": [float(v) for v in rec.cameras[c].params],
+        }
+        for c in cam_ids
+    ]
+    block = Block(
+        cameras=cameras,
+        image_ids=np.array([im.name for im in images], dtype=object),
+        image_camera=np.array([cam_index[im.camera_id] for im in images], np.int64),
+        R=R,
+        C=C,
+        point_ids=np.array([f"p{p}" for p in pids], dtype=object),
+        X=X,
+        obs_image=oi,
+        obs_point=opi.astype(np.int64),
+        obs_xy=xy,
+        obs_sigma=np.full((len(oi), 2), float(sigma_px)),
+        image_units="px",
+        ground_units="model",
+        meta={
+            "source": source,
+            "colmap": {
+                "distortion": distortion,
+                "cameras": meta_cams,
+                "image_id": np.array(img_ids, np.int64),
+                "point3D_id": pids,
+                "point2D_idx": o2,
+                "keypoints": keypoints,
+                "point_rgb": rgb,
+            },
+        },
+    )
+    geo = flight_geometry(block)
+    b = float(base) if base is not None else geo["base_px"]
+    if not (np.isfinite(b) and b > 0):
+        raise OptionsError(f"image base b must be positive, got {b}")
+    cams = [cam.with_ap(ap_set("none", b)) for cam in block.cameras]
+    meta = dict(block.meta, flight_axis=geo["axis"], flight=geo, image_base_px=b)
+    return block.replace(cameras=cams, meta=meta)
+
+
+def read_colmap(
+    folder, distortion: str = DEFAULT_DISTORTION, sigma_px: float = 0.5, base: float | None = None
+) -> Block:
+    """``block_from_reconstruction(read_reconstruction(folder), ...)``."""
+    return block_from_reconstruction(read_reconstruction(folder), distortion, sigma_px, base, str(folder))
+
+
+def _natural_key(s: str):
+    import re
+
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
+
+
+def flight_geometry(block: Block) -> dict:
+    """Flight axis and image base from consecutive projection centres (images in name order).
+
+    Returns ``axis`` ("x" or "y"), ``base_px`` (median base at image scale),
+    ``strength`` (0..1: length of the doubled-angle mean direction; near 0 the
+    axis is ambiguous), ``n_pairs`` and ``angle_deg`` (median flight direction in
+    image coordinates, modulo 180°).
+    """
+    n = block.n_images
+    c = np.array([cam.c for cam in block.cameras])[block.image_camera]
+    fmt = np.array([max(cam.width, cam.height) for cam in block.cameras])[block.image_camera]
+    # depth of each image's points (median), camera frame z points back: depth = -p_z
+    p = np.einsum("kji,kj->ki", block.R[block.obs_image], block.X[block.obs_point] - block.C[block.obs_image])
+    depth = np.full(n, np.nan)
+    order = np.argsort(block.obs_image, kind="stable")
+    split = np.searchsorted(block.obs_image[order], np.arange(n + 1))
+    for j in range(n):
+        z = -p[order[split[j] : split[j + 1]], 2]
+        if z.size:
+            depth[j] = np.median(z)
+    names = [str(s) for s in block.image_ids]
+    seq = sorted(range(n), key=lambda i: _natural_key(names[i]))
+    a, b = np.array(seq[:-1], int), np.array(seq[1:], int)
+    d = np.einsum("kji,kj->ki", block.R[a], block.C[b] - block.C[a])[:, :2]
+    img = np.linalg.norm(d, axis=1) * c[a] / depth[a]
+    ok = np.isfinite(img) & (img > 0) & (img < fmt[a])
+    out = {"axis": "x", "base_px": float("nan"), "strength": 0.0, "n_pairs": int(ok.sum()), "angle_deg": float("nan")}
+    if not ok.any():
+        out["base_px"] = float(0.4 * np.median(fmt))
+        log.warning("no consecutive images overlap; flight axis x and image base 0.4 × format assumed")
+        return out
+    th = np.arctan2(d[ok, 1], d[ok, 0])
+    z = np.mean(np.exp(2j * th))
+    ang = 0.5 * np.angle(z)
+    out["axis"] = "x" if abs(np.cos(ang)) >= abs(np.sin(ang)) else "y"
+    out["strength"] = float(abs(z))
+    out["angle_deg"] = float(np.rad2deg(ang))
+    base = float(np.median(img[ok]))
+    lo, hi = 0.05 * float(np.median(fmt)), float(np.median(fmt))
+    if not lo <= base <= hi:
+        log.warning("image base %.1f px from the block geometry is implausible; clipped to [%.0f, %.0f]", base, lo, hi)
+        base = float(np.clip(base, lo, hi))
+    out["base_px"] = base
+    return out
+
+
+# ---------------------------------------------------------------- writing
+
+
+def _colmap_camera(spec: dict) -> pycolmap.Camera:
+    return pycolmap.Camera(
+        model=spec["model"],
+        width=int(spec["width"]),
+        height=int(spec["height"]),
+        params=list(spec["params"]),
+        camera_id=int(spec["camera_id"]),
+    )
+
+
+def _source_cameras(block: Block) -> list[pycolmap.Camera]:
+    meta = block.meta.get("colmap")
+    if meta is None:
+        raise OptionsError("this block was not imported from COLMAP; give cameras='pinhole'")
+    return [_colmap_camera(c) for c in meta["cameras"]]
+
+
+def _pinhole_for(cam: Camera, src: pycolmap.Camera, distortion: str) -> tuple[pycolmap.Camera, float]:
+    """The PINHOLE camera of the ideal coordinates and the y-scale s (frame y = -(v - cy) · s)."""
+    fx, fy, cx, cy = _intrinsics(src)
+    s = 1.0 if distortion == "remove" else fx / fy
+    pin = pycolmap.Camera(
+        model="PINHOLE",
+        width=int(src.width),
+        height=int(src.height),
+        params=[cam.c, cam.c / s, cx + cam.x0, cy - cam.y0 / s],
+        camera_id=int(src.camera_id),
+    )
+    return pin, s
+
+
+def _corrected_pixels(block: Block, j: int, uv: np.ndarray, src: pycolmap.Camera, distortion: str) -> np.ndarray:
+    """Pixels of a PINHOLE camera for raw pixels ``uv`` of block camera ``j`` (COLMAP and AP distortion removed)."""
+    cam = block.cameras[j]
+    pin, s = _pinhole_for(cam, src, distortion)
+    ideal = cam.ideal_from_measured(frame_from_pixels(src, uv, distortion))
+    p = np.asarray(pin.params)
+    return np.column_stack([p[2] + ideal[:, 0], p[3] - ideal[:, 1] / s])
+
+
+def reconstruction_from_block(block: Block, cameras: str | list = "original", points=True) -> pycolmap.Reconstruction:
+    """A pycolmap Reconstruction of the block's current poses, points and observations.
+
+    ``cameras``:
+    - ``"original"``: the imported COLMAP cameras; observations mapped back to
+      raw pixels through the import mapping (the block's APs are not applied).
+      COLMAP → block → COLMAP with this is the identity.
+    - ``"pinhole"``: PINHOLE cameras (f = c, PP = cx + x0, cy - y0); every
+      keypoint corrected for COLMAP's distortion (remove mode) and the APs.
+    - a list of pycolmap cameras (one per block camera): written as given, with
+      the raw keypoints (e.g. a fitted OPENCV model).
+    Observations that are not COLMAP keypoints (ground control marks) are
+    appended to their image's keypoints; their points get new ids.
+    """
+    meta = block.meta.get("colmap")
+    if meta is None:
+        raise OptionsError("the block carries no COLMAP bookkeeping (meta['colmap']); import it with read_colmap")
+    distortion = meta["distortion"]
+    src = _source_cameras(block)
+    if isinstance(cameras, str):
+        if cameras not in ("original", "pinhole"):
+            raise OptionsError(f"cameras must be 'original', 'pinhole' or a list of cameras, got {cameras!r}")
+        mode = cameras
+        out_cams = (
+            src if mode == "original" else [_pinhole_for(c, s, distortion)[0] for c, s in zip(block.cameras, src)]
+        )
+    else:
+        mode = "given"
+        out_cams = list(cameras)
+        if len(out_cams) != len(block.cameras):
+            raise OptionsError(f"{len(out_cams)} cameras given for {len(block.cameras)} block cameras")
+    if mode == "original" and any(np.any(c.ap_values != 0) for c in block.cameras):
+        log.warning("cameras='original' ignores the block's AP values; use 'pinhole' or a fitted model")
+    rec = pycolmap.Reconstruction()
+    for cam in out_cams:
+        rec.add_camera_with_trivial_rig(cam)
+    img_ids = np.asarray(meta["image_id"], np.int64)
+    pid = np.asarray(meta["point3D_id"], np.int64)
+    p2d = np.asarray(meta["point2D_idx"], np.int64)
+    n_pt, n_obs = block.n_points, block.n_obs
+    if len(img_ids) != block.n_images or len(p2d) != n_obs or len(pid) != n_pt:
+        raise OptionsError("meta['colmap'] does not match the block's images, points or observations")
+    # Observations that are not keypoints of the source: append them to their image.
+    new_pid = pid.copy()
+    extra = np.flatnonzero(new_pid < 0)
+    new_pid[extra] = (pid.max(initial=0) + 1) + np.arange(extra.size)
+    obs_idx = p2d.copy()
+    order = np.argsort(block.obs_image, kind="stable")
+    split = np.searchsorted(block.obs_image[order], np.arange(block.n_images + 1))
+    cam_pos = {int(c.camera_id): k for k, c in enumerate(src)}
+    for j in range(block.n_images):
+        k = int(block.image_camera[j])
+        s_cam = src[k]
+        kp_raw = np.asarray(meta["keypoints"][j], float).reshape(-1, 2)
+        rows = order[split[j] : split[j + 1]]
+        known = rows[p2d[rows] >= 0]
+        added = rows[p2d[rows] < 0]
+        if mode == "original":
+            kp = kp_raw.copy()
+            if known.size:
+                kp[p2d[known]] = pixels_from_frame(s_cam, block.obs_xy[known], distortion)
+            raw_added = pixels_from_frame(s_cam, block.obs_xy[added], distortion)
+            kp = np.vstack([kp, raw_added])
+        else:
+            raw_added = pixels_from_frame(s_cam, block.obs_xy[added], distortion)
+            kp = np.vstack([kp_raw, raw_added])
+            if mode == "pinhole":
+                kp = _corrected_pixels(block, k, kp, s_cam, distortion)
+        obs_idx[added] = len(kp_raw) + np.arange(added.size)
+        im = pycolmap.Image(
+            name=str(block.image_ids[j]), keypoints=kp, camera_id=int(s_cam.camera_id), image_id=int(img_ids[j])
+        )
+        rec.add_image_with_trivial_frame(im, _cam_from_world(block.R[j], block.C[j]))
+    del cam_pos
+    if points:
+        rgb = np.asarray(meta.get("point_rgb", np.zeros((0, 3))), np.uint8)
+        rgb = np.vstack([rgb, np.full((n_pt - len(rgb), 3), 255, np.uint8)]) if len(rgb) < n_pt else rgb
+        porder = np.argsort(block.obs_point, kind="stable")
+        psplit = np.searchsorted(block.obs_point[porder], np.arange(n_pt + 1))
+        TE = pycolmap.TrackElement
+        for i in range(n_pt):
+            rows = porder[psplit[i] : psplit[i + 1]]
+            if rows.size == 0:
+                continue
+            track = pycolmap.Track([TE(int(img_ids[block.obs_image[r]]), int(obs_idx[r])) for r in rows])
+            rec.add_point3D_with_id(int(new_pid[i]), pycolmap.Point3D(xyz=block.X[i], track=track, color=rgb[i]))
+    return rec
+
+
+def _replace_dir(tmp: Path, target: Path) -> None:
+    """Move ``tmp`` to ``target`` (replacing an existing folder) with renames only."""
+    if target.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+        os.replace(target, old / target.name)
+        os.replace(tmp, target)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, target)
+
+
+def write_reconstruction(rec: pycolmap.Reconstruction, folder, text: bool = False, protect=()) -> Path:
+    """Write a model atomically (temporary sibling folder, then rename). Refuses to overwrite ``protect``."""
+    target = Path(folder).resolve()
+    for p in protect:
+        p = Path(p).resolve()
+        if target == p or p in target.parents or target in p.parents:
+            raise OptionsError(f"refusing to write {target}: it would overwrite or contain the input model {p}")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    try:
+        (rec.write_text if text else rec.write)(str(tmp))
+        _replace_dir(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return target
+
+
+# ---------------------------------------------------------------- fitting a COLMAP model to the AP field
+
+_FIT_MODELS = ("OPENCV", "FULL_OPENCV")
+
+
+def _grid(width: int, height: int, n: int = 41) -> np.ndarray:
+    u = np.linspace(0.5, width - 0.5, n)
+    v = np.linspace(0.5, height - 0.5, max(3, int(round(n * height / width))))
+    uu, vv = np.meshgrid(u, v)
+    return np.column_stack([uu.ravel(), vv.ravel()])
+
+
+def fit_colmap_camera(block: Block, j: int, model: str = "OPENCV", n_grid: int = 41) -> tuple[pycolmap.Camera, float]:
+    """The ``model`` camera (OPENCV or FULL_OPENCV) closest to block camera ``j``'s total distortion.
+
+    The target is the mapping normalised ray → raw pixel that the import
+    (COLMAP's model in remove mode) and the estimated APs define together,
+    sampled on an ``n_grid``-wide grid over the format. Fitted: fx, fy, cx, cy
+    and the distortion coefficients, by least squares. Returns the camera and
+    the RMS of the fit residuals (px, per coordinate).
+    """
+    from scipy.optimize import least_squares
+
+    if model not in _FIT_MODELS:
+        raise OptionsError(f"fit model must be one of {_FIT_MODELS}, got {model!r}")
+    meta = block.meta["colmap"]
+    src = _source_cameras(block)[j]
+    distortion = meta["distortion"]
+    pin, s = _pinhole_for(block.cameras[j], src, distortion)
+    raw = _grid(int(src.width), int(src.height), n_grid)
+    corr = _corrected_pixels(block, j, raw, src, distortion)
+    pp = np.asarray(pin.params)
+    rays = np.column_stack([(corr[:, 0] - pp[2]) / pp[0], (corr[:, 1] - pp[3]) / pp[1], np.ones(len(corr))])
+    cam = pycolmap.Camera.create_from_model_name(
+        int(src.camera_id), model, float(pp[0]), int(src.width), int(src.height)
+    )
+    p0 = np.asarray(cam.params, float)
+    p0[list(cam.focal_length_idxs())] = pp[:2]
+    p0[list(cam.principal_point_idxs())] = pp[2:]
+    scale = np.where(np.arange(len(p0)) < 4, np.maximum(np.abs(p0), 1.0), 1.0)
+
+    def resid(q):
+        cam.params = q * scale
+        return (np.asarray(cam.img_from_cam(rays, check_cheirality=False)) - raw).ravel()
+
+    sol = least_squares(resid, p0 / scale, method="lm", x_scale="jac")
+    cam.params = sol.x * scale
+    r = resid(sol.x)
+    return cam, float(np.sqrt(np.mean(r**2)))
+
+
+# ---------------------------------------------------------------- undistorted images
+
+
+def undistortion_maps(block: Block, j: int, chunk_rows: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps (float32, height × width) from the PINHOLE image of camera ``j`` to the raw image."""
+    meta = block.meta["colmap"]
+    src = _source_cameras(block)[j]
+    distortion = meta["distortion"]
+    cam = block.cameras[j]
+    pin, s = _pinhole_for(cam, src, distortion)
+    pp = np.asarray(pin.params)
+    w, h = int(src.width), int(src.height)
+    mu = np.empty((h, w), np.float32)
+    mv = np.empty((h, w), np.float32)
+    u = np.arange(w, dtype=float)
+    for r0 in range(0, h, chunk_rows):
+        r1 = min(h, r0 + chunk_rows)
+        uu, vv = np.meshgrid(u, np.arange(r0, r1, dtype=float))
+        ideal = np.column_stack([uu.ravel() - pp[2], -(vv.ravel() - pp[3]) * s])
+        raw = pixels_from_frame(src, cam.measured_from_ideal(ideal), distortion)
+        mu[r0:r1] = raw[:, 0].reshape(r1 - r0, w)
+        mv[r0:r1] = raw[:, 1].reshape(r1 - r0, w)
+    return mu, mv
+
+
+def undistort_images(block: Block, image_dir, out_dir) -> list[str]:
+    """Write the PINHOLE (undistorted) version of every block image found in ``image_dir``.
+
+    Images are written atomically (temporary file, then rename); the input
+    folder must differ from the output folder. Returns the names written;
+    missing images are skipped with a warning.
+    """
+    image_dir, out_dir = Path(image_dir).resolve(), Path(out_dir).resolve()
+    if image_dir == out_dir:
+        raise OptionsError("the undistorted images must go to another folder than the input images")
+    if not image_dir.is_dir():
+        raise AdapterError("is not a folder of images", str(image_dir))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    maps: dict[int, tuple] = {}
+    written = []
+    for j, name in enumerate(block.image_ids):
+        path = image_dir / str(name)
+        if not path.is_file():
+            log.warning("%s: image not found, skipped", path)
+            continue
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise AdapterError("OpenCV cannot read this image", str(path))
+        k = int(block.image_camera[j])
+        if k not in maps:
+            maps[k] = undistortion_maps(block, k)
+        mu, mv = maps[k]
+        if img.shape[:2] != mu.shape:
+            raise AdapterError(
+                f"image is {img.shape[1]}×{img.shape[0]} px, the camera {mu.shape[1]}×{mu.shape[0]}", str(path)
+            )
+        out = cv2.remap(img, mu, mv, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        target = out_dir / str(name)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{target.stem}.tmp{target.suffix}")
+        if not cv2.imwrite(str(tmp), out):
+            raise AdapterError("OpenCV cannot write this image", str(tmp))
+        os.replace(tmp, target)
+        written.append(str(name))
+    return written

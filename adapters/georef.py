@@ -1,0 +1,477 @@
+"""Georeferencing a COLMAP model with ground control: triangulate the targets, fit a similarity, build the block.
+
+Steps (``georeference``):
+
+1. Every target with at least two marks on registered images is triangulated
+   from its marks with COLMAP's poses and camera model
+   (``pycolmap.estimate_triangulation``, LO-RANSAC on the reprojection error,
+   threshold ``mark_tol_px``). A mark farther than that from the robust point
+   is flagged and left out of the block; the flag is reported per mark, never
+   silent.
+2. The similarity local_from_model is estimated from the control targets
+   (not the check targets) with ``pycolmap.estimate_sim3d_robust``
+   (threshold ``sim3_max_error_m``), and its residuals are reported per point.
+   Plan-only control (no measured heights): the targets are assumed to lie
+   level, at Z = 0 of the local frame, for this fit only (pycolmap's estimator
+   needs a Z; it gets a constant offset, see shared/notes); the block's tilt
+   and height then rest on that assumption.
+3. The model is transformed (``Reconstruction.transform`` on a copy: the
+   input is never modified) and read into a block in the local ENU frame
+   (metres), the targets added as points with their marks as observations.
+4. Control and check points: control targets become weighted control (σ per
+   point from the file, else ``gcp_sigma_xy`` / ``gcp_sigma_z``; plan targets
+   σ_Z = inf); check targets get their known coordinates. With plan-only
+   control the datum lacks heights: every projection centre gets a height
+   prior (σ_X = σ_Y = inf, σ_Z = ``height_prior_sigma_m``) at its
+   georeferenced height, i.e. the height datum comes from the similarity-
+   transformed COLMAP model. Plan check points carry that height too, so
+   their Z difference is not an accuracy figure (``meta["check_axes"]`` = "xy").
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import cv2  # noqa: F401  (import before pycolmap)
+import numpy as np
+import pycolmap
+
+from orthoap.block import Block
+from orthoap.errors import AdapterError, DatumError, OptionsError
+
+from .colmap import DEFAULT_DISTORTION, block_from_reconstruction, frame_from_pixels
+from .gcp import GroundControl, LocalFrame, split_check
+
+__all__ = ["GeorefOptions", "GeorefProject", "triangulate_marks", "fit_similarity", "georeference", "json_extra"]
+
+log = logging.getLogger("orthoap")
+
+_PLAN_FIT_OFFSET_M = 100.0
+
+
+@dataclass(frozen=True)
+class GeorefOptions:
+    """Options of ``georeference`` (units: ground metres, image pixels)."""
+
+    gcp_sigma_xy: float = 0.05
+    gcp_sigma_z: float | None = None  # None: same as gcp_sigma_xy
+    mark_sigma_px: float = 1.0
+    tie_sigma_px: float = 0.5
+    mark_tol_px: float = 10.0
+    sim3_max_error_m: float | None = None  # None: max(5 σ_xy, 0.1 m)
+    height_prior_sigma_m: float = 0.5
+    distortion: str = DEFAULT_DISTORTION
+    base_px: float | None = None
+    check_names: tuple = ()
+    check_fraction: float | None = None
+    check_seed: int = 0
+    max_points: int | None = None
+
+    def check(self) -> None:
+        for key in ("gcp_sigma_xy", "mark_sigma_px", "tie_sigma_px", "mark_tol_px", "height_prior_sigma_m"):
+            v = getattr(self, key)
+            if not (np.isfinite(v) and v > 0):
+                raise OptionsError(f"{key} must be positive and finite, got {v!r}")
+        if self.gcp_sigma_z is not None and not self.gcp_sigma_z >= 0:
+            raise OptionsError(f"gcp_sigma_z must be ≥ 0, got {self.gcp_sigma_z!r}")
+
+    @property
+    def sigma_z(self) -> float:
+        return self.gcp_sigma_xy if self.gcp_sigma_z is None else self.gcp_sigma_z
+
+    @property
+    def sim3_tol(self) -> float:
+        return self.sim3_max_error_m if self.sim3_max_error_m is not None else max(5.0 * self.gcp_sigma_xy, 0.1)
+
+
+@dataclass(frozen=True)
+class Triangulation:
+    """Targets triangulated in the model frame."""
+
+    xyz: np.ndarray  # (n, 3), NaN when not triangulated
+    ok: np.ndarray  # (n,) bool
+    mark_used: np.ndarray  # (m,) bool: on a registered image and an inlier
+    mark_error_px: np.ndarray  # (m,) reprojection error of each mark at the robust point (NaN: none)
+    mark_image: np.ndarray  # (m,) COLMAP image id (-1: image not in the model)
+
+
+def _image_lookup(rec: pycolmap.Reconstruction) -> dict:
+    return {rec.images[i].name: int(i) for i in rec.reg_image_ids()}
+
+
+def _reprojection(rec, image_ids, xyz, uv) -> np.ndarray:
+    err = np.full(len(uv), np.nan)
+    for k, (iid, p) in enumerate(zip(image_ids, xyz)):
+        if iid < 0 or not np.all(np.isfinite(p)):
+            continue
+        im = rec.images[int(iid)]
+        pc = im.cam_from_world() * p
+        if pc[2] <= 0:
+            continue
+        proj = rec.cameras[im.camera_id].img_from_cam(pc)
+        if proj is not None:
+            err[k] = float(np.linalg.norm(np.asarray(proj).ravel() - uv[k]))
+    return err
+
+
+def triangulate_marks(rec: pycolmap.Reconstruction, gc: GroundControl, mark_tol_px: float = 10.0) -> Triangulation:
+    """Robust triangulation of every target from its marks (see the module docstring)."""
+    lookup = _image_lookup(rec)
+    mimg = np.array([lookup.get(str(n), -1) for n in gc.mark_image], np.int64)
+    for name in sorted({str(n) for n, i in zip(gc.mark_image, mimg) if i < 0}):
+        log.warning("%s: marks on image %s are ignored: the image is not registered in the model", gc.source, name)
+    opts = pycolmap.EstimateTriangulationOptions()
+    opts.residual_type = pycolmap.TriangulationResidualType.REPROJECTION_ERROR
+    opts.ransac.max_error = float(mark_tol_px)
+    opts.ransac.random_seed = 0
+    xyz = np.full((gc.n, 3), np.nan)
+    used = np.zeros(len(mimg), bool)
+    for t in range(gc.n):
+        rows = np.flatnonzero((gc.mark_point == t) & (mimg >= 0))
+        if rows.size < 2:
+            continue
+        ims = [rec.images[int(mimg[r])] for r in rows]
+        out = pycolmap.estimate_triangulation(
+            gc.mark_uv[rows], [im.cam_from_world() for im in ims], [rec.cameras[im.camera_id] for im in ims], opts
+        )
+        if out is None:
+            log.warning("%s: target %s cannot be triangulated from its %d marks", gc.source, gc.names[t], rows.size)
+            continue
+        xyz[t] = np.asarray(out["xyz"], float)
+        used[rows] = np.asarray(out["inliers"], bool)
+    err = _reprojection(rec, mimg, xyz[gc.mark_point], gc.mark_uv)
+    used &= np.isfinite(err) & (err <= mark_tol_px)
+    for r in np.flatnonzero((mimg >= 0) & ~used & np.isfinite(err)):
+        log.warning(
+            "%s, line %d: mark of %s on %s is %.1f px from the triangulated target (tolerance %.1f px): flagged, "
+            "left out of the adjustment",
+            gc.source,
+            int(gc.mark_line[r]) if gc.mark_line.size else -1,
+            gc.names[gc.mark_point[r]],
+            gc.mark_image[r],
+            err[r],
+            mark_tol_px,
+        )
+    ok = np.isfinite(xyz).all(axis=1) & (np.bincount(gc.mark_point[used], minlength=gc.n) >= 2)
+    return Triangulation(xyz, ok, used, err, mimg)
+
+
+def fit_similarity(
+    src: np.ndarray, tgt: np.ndarray, plan_only: bool, max_error: float
+) -> tuple[pycolmap.Sim3d, np.ndarray]:
+    """tgt_from_src by pycolmap's robust estimator; (sim3, inlier mask). Plan-only: targets level at Z = 0."""
+    src = np.asarray(src, float)
+    tgt = np.asarray(tgt, float).copy()
+    if len(src) < 3:
+        raise DatumError(
+            f"{len(src)} triangulated control target(s): a similarity needs at least 3; add marks or control"
+        )
+    off = 0.0
+    if plan_only:
+        off = _PLAN_FIT_OFFSET_M
+        tgt[:, 2] = off
+    opts = pycolmap.RANSACOptions()
+    opts.max_error = float(max_error)
+    opts.random_seed = 0
+    out = pycolmap.estimate_sim3d_robust(src, tgt, opts)
+    if out is None:
+        sim = pycolmap.estimate_sim3d(src, tgt)
+        inl = np.ones(len(src), bool)
+    else:
+        sim, inl = out["tgt_from_src"], np.asarray(out["inlier_mask"], bool)
+    if sim is None:
+        raise DatumError("the control targets do not determine a similarity (collinear or coincident)")
+    if off:
+        m = sim.matrix().copy()
+        m[2, 3] -= off
+        sim = pycolmap.Sim3d(m)
+    return sim, inl
+
+
+def _apply(sim: pycolmap.Sim3d, xyz: np.ndarray) -> np.ndarray:
+    m = sim.matrix()
+    return np.asarray(xyz, float) @ m[:, :3].T + m[:, 3]
+
+
+@dataclass
+class GeorefProject:
+    """A georeferenced COLMAP project: the block to adjust and what the native comparison needs."""
+
+    block: Block  # local ENU, control / check / priors set, targets appended as points
+    reconstruction: pycolmap.Reconstruction  # georeferenced copy of the input (targets not added)
+    control: GroundControl
+    frame: LocalFrame
+    sim3: pycolmap.Sim3d  # local_from_model
+    target_point: np.ndarray  # (n_targets,) block point index of each target (-1: not in the block)
+    is_check: np.ndarray  # (n_targets,) bool
+    target_local: np.ndarray  # (n_targets, 3) ENU coordinates (Z NaN for plan targets)
+    mark_used: np.ndarray  # (m,) bool
+    report: dict = field(default_factory=dict)
+
+
+def _thin(block: Block, max_points: int) -> Block:
+    """Keep at most ``max_points`` tie points, spread in plan: one per grid cell, longest track first."""
+    if max_points is None or block.n_points <= max_points:
+        return block
+    rays = block.rays_per_point()
+    xy = block.X[:, :2]
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    n_side = int(np.ceil(np.sqrt(max_points)))
+    cell = np.floor((xy - lo) / np.maximum(hi - lo, 1e-12) * (n_side - 1e-9)).astype(np.int64)
+    cid = cell[:, 0] * n_side + cell[:, 1]
+    order = np.lexsort((-rays, cid))
+    first = np.ones(len(order), bool)
+    first[1:] = cid[order][1:] != cid[order][:-1]
+    keep = order[first]
+    rest = np.setdiff1d(np.arange(block.n_points), keep)
+    if len(keep) < max_points:
+        extra = rest[np.argsort(-rays[rest], kind="stable")][: max_points - len(keep)]
+        keep = np.concatenate([keep, extra])
+    elif len(keep) > max_points:
+        keep = keep[np.argsort(-rays[keep], kind="stable")][:max_points]
+    keep = np.sort(keep)
+    new_index = np.full(block.n_points, -1, np.int64)
+    new_index[keep] = np.arange(len(keep))
+    obs = new_index[block.obs_point] >= 0
+    meta = dict(block.meta)
+    cm = dict(meta["colmap"])
+    cm["point3D_id"] = np.asarray(cm["point3D_id"])[keep]
+    cm["point2D_idx"] = np.asarray(cm["point2D_idx"])[obs]
+    cm["point_rgb"] = np.asarray(cm["point_rgb"])[keep]
+    meta["colmap"] = cm
+    meta["thinned"] = {"max_points": int(max_points), "points_before": int(block.n_points), "points_after": len(keep)}
+    return block.replace(
+        point_ids=block.point_ids[keep],
+        X=block.X[keep],
+        obs_image=block.obs_image[obs],
+        obs_point=new_index[block.obs_point[obs]],
+        obs_xy=block.obs_xy[obs],
+        obs_sigma=block.obs_sigma[obs],
+        meta=meta,
+    )
+
+
+def georeference(
+    rec: pycolmap.Reconstruction, gc: GroundControl, options: GeorefOptions | None = None, source: str = ""
+) -> GeorefProject:
+    """Georeference ``rec`` with ``gc`` and build the block to adjust (module docstring)."""
+    opt = options or GeorefOptions()
+    opt.check()
+    if gc.n == 0:
+        raise AdapterError("holds no ground control", gc.source)
+    is_check = split_check(gc, list(opt.check_names) or None, opt.check_fraction, opt.check_seed)
+    origin = np.nanmean(gc.xyz, axis=0) if np.isfinite(gc.xyz[:, 2]).any() else np.r_[gc.xyz[:, :2].mean(axis=0), 0.0]
+    frame = LocalFrame.at(gc.crs, origin)
+    local = frame.to_local(gc.xyz)
+    tri = triangulate_marks(rec, gc, opt.mark_tol_px)
+    ctl_fit = np.flatnonzero(tri.ok & ~is_check)
+    plan_only = bool(gc.plan_only or not np.isfinite(local[ctl_fit, 2]).any()) if ctl_fit.size else gc.plan_only
+    if not plan_only and np.any(~np.isfinite(local[ctl_fit, 2])):
+        ctl_fit = ctl_fit[np.isfinite(local[ctl_fit, 2])]  # mixed control: fit on the targets with heights
+    sim, inl = fit_similarity(tri.xyz[ctl_fit], local[ctl_fit], plan_only, opt.sim3_tol)
+    geo = pycolmap.Reconstruction(rec)
+    geo.transform(sim)
+    block = block_from_reconstruction(geo, opt.distortion, opt.tie_sigma_px, opt.base_px, source)
+    block = _thin(block, opt.max_points)
+    # targets as points
+    tri_local = np.full((gc.n, 3), np.nan)
+    tri_local[tri.ok] = _apply(sim, tri.xyz[tri.ok])
+    plan = ~np.isfinite(local[:, 2])
+    sig = gc.sigma.copy()
+    sig[:, :2] = np.where(np.isfinite(sig[:, :2]), sig[:, :2], opt.gcp_sigma_xy)
+    sig[:, 2] = np.where(np.isfinite(sig[:, 2]), sig[:, 2], opt.sigma_z)
+    sig[plan, 2] = np.inf
+    full_ctl = ~is_check & ~plan
+    in_block = tri.ok | (full_ctl & (np.bincount(gc.mark_point[tri.mark_used], minlength=gc.n) >= 1))
+    dropped = [gc.names[t] for t in range(gc.n) if not in_block[t]]
+    if dropped:
+        log.warning(
+            "%s: target(s) %s left out: fewer than two usable marks and not full control (cannot be intersected)",
+            gc.source,
+            ", ".join(dropped),
+        )
+    names_taken = set(block.point_ids.tolist())
+    clash = [n for n in gc.names if n in names_taken]
+    if clash:
+        raise AdapterError(f"target names {clash} clash with tie-point ids; rename the targets", gc.source)
+    tgt_idx = np.flatnonzero(in_block)
+    target_point = np.full(gc.n, -1, np.int64)
+    target_point[tgt_idx] = block.n_points + np.arange(tgt_idx.size)
+    X0 = np.where(np.isfinite(tri_local[tgt_idx]), tri_local[tgt_idx], np.nan_to_num(local[tgt_idx]))
+    # marks as observations
+    img_of = {int(i): k for k, i in enumerate(block.meta["colmap"]["image_id"])}
+    rows = np.flatnonzero(tri.mark_used & in_block[gc.mark_point])
+    m_img = np.array([img_of[int(tri.mark_image[r])] for r in rows], np.int64)
+    m_xy = np.zeros((rows.size, 2))
+    for k in np.unique(block.image_camera[m_img]) if rows.size else []:
+        sel = np.flatnonzero(block.image_camera[m_img] == k)
+        cam = geo.cameras[int(block.meta["colmap"]["cameras"][k]["camera_id"])]
+        m_xy[sel] = frame_from_pixels(cam, gc.mark_uv[rows[sel]], opt.distortion)
+    meta = dict(block.meta)
+    cm = dict(meta["colmap"])
+    cm["point3D_id"] = np.concatenate([cm["point3D_id"], np.full(tgt_idx.size, -1, np.int64)])
+    cm["point2D_idx"] = np.concatenate([cm["point2D_idx"], np.full(rows.size, -1, np.int64)])
+    meta["colmap"] = cm
+    ctl = tgt_idx[~is_check[tgt_idx]]
+    chk = tgt_idx[is_check[tgt_idx]]
+    if ctl.size == 0:
+        raise DatumError("no control target is left in the block; check the marks and --check")
+    ctl_xyz = np.where(np.isfinite(local[ctl]), local[ctl], tri_local[ctl])
+    chk_xyz = np.where(np.isfinite(local[chk]), local[chk], tri_local[chk])
+    priors = {}
+    if plan_only:
+        n = block.n_images
+        priors = dict(
+            prior_image=np.arange(n, dtype=np.int64),
+            prior_xyz=block.C.copy(),
+            prior_sigma=np.column_stack([np.full(n, np.inf), np.full(n, np.inf), np.full(n, opt.height_prior_sigma_m)]),
+        )
+    res3 = local - tri_local
+    report = {
+        "frame": frame.describe(),
+        "control_source": gc.source,
+        "plan_only": plan_only,
+        "sim3_local_from_model": {
+            "scale": float(sim.scale),
+            "rotation_xyzw": [float(v) for v in sim.rotation.quat],
+            "translation": [float(v) for v in sim.translation],
+            "fit_targets": [gc.names[t] for t in ctl_fit],
+            "inliers": [gc.names[t] for t, ok in zip(ctl_fit, inl) if ok],
+            "max_error_m": opt.sim3_tol,
+            "plan_only_assumption": "targets taken as level (Z = 0 in the local frame) for the fit"
+            if plan_only
+            else None,
+        },
+        "targets": [
+            {
+                "name": gc.names[t],
+                "role": "check" if is_check[t] else "control",
+                "in_block": bool(in_block[t]),
+                "n_marks": int(np.sum(gc.mark_point == t)),
+                "n_marks_used": int(np.sum((gc.mark_point == t) & tri.mark_used)),
+                "sim3_residual_m": {
+                    "x": _f(res3[t, 0]),
+                    "y": _f(res3[t, 1]),
+                    "z": None if plan_only else _f(res3[t, 2]),
+                },
+                "sigma_m": [_f(v) for v in sig[t]],
+            }
+            for t in range(gc.n)
+        ],
+        "marks": [
+            {
+                "line": int(gc.mark_line[r]) if gc.mark_line.size else None,
+                "target": gc.names[gc.mark_point[r]],
+                "image": str(gc.mark_image[r]),
+                "reprojection_px": _f(tri.mark_error_px[r]),
+                "used": bool(tri.mark_used[r]),
+            }
+            for r in range(len(gc.mark_point))
+        ],
+        "mark_tol_px": opt.mark_tol_px,
+        "mark_sigma_px": opt.mark_sigma_px,
+        "tie_sigma_px": opt.tie_sigma_px,
+        "distortion": opt.distortion,
+        "datum": (
+            "plan-only control: heights not measured; height datum from the georeferenced COLMAP model, a height prior "
+            f"on every projection centre (sigma_Z = {opt.height_prior_sigma_m} m, sigma_XY = inf) at its "
+            "similarity-transformed height; check points are plan check points (Z difference not meaningful)"
+            if plan_only
+            else "weighted control points (sigma per point or the --gcp-sigma default)"
+        ),
+        "check_axes": "xy" if plan_only else "xyz",
+    }
+    sim_res = np.sqrt(np.nanmean(res3[ctl_fit, :2] ** 2, axis=0)) if ctl_fit.size else [np.nan, np.nan]
+    log.info(
+        "georeferenced with %d control targets: similarity residual RMS X %.3f Y %.3f m (scale %.4g)",
+        ctl_fit.size,
+        sim_res[0],
+        sim_res[1],
+        sim.scale,
+    )
+    meta["georef"] = report
+    meta["check_axes"] = report["check_axes"]
+    meta["ground_crs"] = report["frame"]["crs"]
+    block = block.replace(
+        point_ids=np.concatenate([block.point_ids, np.array([gc.names[t] for t in tgt_idx], dtype=object)]),
+        X=np.vstack([block.X, X0]),
+        obs_image=np.concatenate([block.obs_image, m_img]),
+        obs_point=np.concatenate([block.obs_point, target_point[gc.mark_point[rows]]]),
+        obs_xy=np.vstack([block.obs_xy, m_xy]),
+        obs_sigma=np.vstack([block.obs_sigma, np.full((rows.size, 2), opt.mark_sigma_px)]),
+        control_point=target_point[ctl],
+        control_xyz=ctl_xyz,
+        control_sigma=sig[ctl],
+        check_point=target_point[chk],
+        check_xyz=chk_xyz,
+        ground_units="m",
+        meta=meta,
+        **priors,
+    )
+    return GeorefProject(
+        block=block,
+        reconstruction=geo,
+        control=gc,
+        frame=frame,
+        sim3=sim,
+        target_point=target_point,
+        is_check=is_check,
+        target_local=local,
+        mark_used=tri.mark_used,
+        report=report,
+    )
+
+
+def _f(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def json_extra(result) -> dict:
+    """JSON additions for an adjusted georeferenced block: the georeferencing report and results in the CRS.
+
+    ``result`` is an ``AdjustmentResult`` whose block came from ``georeference``
+    (anything else gives ``{}``). Adjusted check/control points and projection
+    centres are given back in the user's CRS; plan check points get a null Z
+    difference.
+    """
+    blk = result.block
+    rep = blk.meta.get("georef")
+    if rep is None:
+        return {}
+    from pyproj import CRS
+
+    from .gcp import LocalFrame
+
+    fr = rep["frame"]
+    crs = CRS.from_user_input(fr["crs"]) if fr["crs"] else None
+    frame = LocalFrame.at(crs, np.asarray(fr["origin_crs"], float))
+    plan = rep["check_axes"] == "xy"
+    out = {"georeferencing": rep}
+    pts = []
+    for kind, idx, known in (
+        ("check", blk.check_point, blk.check_xyz),
+        ("control", blk.control_point, blk.control_xyz),
+    ):
+        if idx.size == 0:
+            continue
+        adj = frame.to_crs(blk.X[idx])
+        d = blk.X[idx] - known
+        for k, i in enumerate(idx):
+            pts.append(
+                {
+                    "id": str(blk.point_ids[i]),
+                    "role": kind,
+                    "adjusted_crs": adj[k].tolist(),
+                    "diff_m": {"x": float(d[k, 0]), "y": float(d[k, 1]), "z": None if plan else float(d[k, 2])},
+                }
+            )
+    out["ground_points_crs"] = pts
+    cen = frame.to_crs(blk.C)
+    out["projection_centres_crs"] = [{"id": str(n), "xyz": c.tolist()} for n, c in zip(blk.image_ids, cen)]
+    if blk.check_point.size:
+        d = blk.X[blk.check_point] - blk.check_xyz
+        r = np.sqrt(np.mean(d**2, axis=0))
+        out["check_rmse_m"] = {"x": float(r[0]), "y": float(r[1]), "z": None if plan else float(r[2])}
+    return out
