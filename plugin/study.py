@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.spatial.transform import Rotation
 
 from .adjustment import AdjustmentResult, AdjustOptions, adjust, linearise
@@ -107,7 +108,13 @@ class Geometry:
     n_eo: int
     weights: np.ndarray  # (2 n_obs,) row weights σ_ref / σ
     E: np.ndarray  # (2 n_obs, n_ap) weighted AP columns at the true image points (per unit b_k, mm)
-    pinv: np.ndarray  # (n_unknowns, 2 n_obs) (AᵀA)⁻¹Aᵀ
+    col_scale: np.ndarray  # (n_unknowns,) 1 / column norms of A (Jacobi scaling of the normal equations)
+    normal: tuple  # Cholesky factor of the scaled AᵀA (scipy.linalg.cho_factor)
+
+    def solve(self, e_w: np.ndarray) -> np.ndarray:
+        """X̂ = (AᵀA)⁻¹Aᵀ e for one or several weighted error vectors (columns)."""
+        s = self.col_scale if e_w.ndim == 1 else self.col_scale[:, None]
+        return s * cho_solve(self.normal, s * (self.A.T @ e_w))
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> float:
@@ -143,13 +150,14 @@ def geometry(spec: SimulationSpec, control: str, aps: tuple = SINGLE) -> Geometr
     inj = ap_set(spec.inject_set, spec.base_mm)
     jx, jy = inj.columns(pred.ideal[:, 0], pred.ideal[:, 1])
     E = np.stack([jx, jy], axis=1).reshape(2 * truth.n_obs, -1)[:, inj.index(list(aps))] * w[:, None]
-    pinv = np.linalg.pinv(A)
-    return Geometry(control, sim, truth, A, free, lin.Jc.shape[1], w, E, pinv)
+    scale = 1.0 / np.linalg.norm(A, axis=0)
+    As = A * scale
+    return Geometry(control, sim, truth, A, free, lin.Jc.shape[1], w, E, scale, cho_factor(As.T @ As))
 
 
 def analytic_effect(geo: Geometry, e_w: np.ndarray) -> Effect:
     """X̂_s = (AᵀA)⁻¹Aᵀ e_s and V_s = -(I - K) e_s for the weighted error vector ``e_w`` (2 n_obs,)."""
-    x = geo.pinv @ e_w
+    x = geo.solve(e_w)
     v = (geo.A @ x - e_w) / geo.weights
     eo = x[: geo.n_eo].reshape(-1, 6)
     dX = np.zeros(3 * geo.truth.n_points)
@@ -259,7 +267,7 @@ def _analytic(geo: Geometry, singles: dict, opt: StudyOptions) -> dict:
     for j, name in enumerate(opt.aps):
         e = geo.E[:, j] * value
         an = analytic_effect(geo, e)
-        ke = geo.A @ (geo.pinv @ e)
+        ke = geo.A @ geo.solve(e)
         en = float(np.linalg.norm(e))
         vn = float(np.linalg.norm(an.V.ravel() * geo.weights))
         it_case, it_eff = singles[name]

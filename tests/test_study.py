@@ -124,7 +124,7 @@ def test_residuals_split_into_k_and_i_minus_k(geo):
     eff = analytic_effect(geo, e)
     vw = eff.V.ravel() * geo.weights
     assert np.abs(geo.A.T @ vw).max() < 1e-9 * np.abs(geo.A).max() * np.linalg.norm(e)
-    ke = geo.A @ (geo.pinv @ e)
+    ke = geo.A @ geo.solve(e)
     np.testing.assert_allclose(ke - vw, e, atol=1e-12)
 
 
