@@ -328,6 +328,9 @@ class AdjustmentResult:
     datum: dict = field(default_factory=dict)
     wall_s: float = 0.0
     solver: str = "auto"
+    # Normal-equation pieces at the solution, for redundancy numbers and AP-point correlations.
+    normal: _Normal | None = field(default=None, repr=False, compare=False)
+    Vinv: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def cov_cc(self) -> np.ndarray | None:
@@ -421,8 +424,8 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
     pred = predict(state)
     v = pred.xy - block.obs_xy
     Qcc = point_cov = None
+    Vinv = np.linalg.inv(ne.V)
     if opt.covariance:
-        Vinv = np.linalg.inv(ne.V)
         if lay.n:
             S = (ne.U - ne.W @ _block_inv_sparse(Vinv) @ ne.W.T).tocsc()
             rank_check(S, lay.names, opt.rank_tol, opt.solver)
@@ -454,6 +457,8 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         datum=describe_datum(block),
         wall_s=time.perf_counter() - t0,
         solver=opt.solver,
+        normal=ne,
+        Vinv=Vinv,
     )
 
 

@@ -15,18 +15,19 @@ import numpy as np
 from .adjustment import AdjustmentResult
 from .statistics import ap_table, check_differences, f_test, orientation_table, point_sigmas, ts_test, unit_scale_um
 
-__all__ = ["SCHEMA_VERSION", "result_to_dict", "write_json"]
+__all__ = ["SCHEMA_VERSION", "result_to_dict", "write_json", "jsonable"]
 
 SCHEMA_VERSION = "1.0"
 
 
-def _num(x):
+def jsonable(x):
+    """numpy types → plain JSON types, non-finite floats → None."""
     if isinstance(x, dict):
-        return {k: _num(v) for k, v in x.items()}
+        return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_num(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
-        return _num(x.tolist())
+        return jsonable(x.tolist())
     if isinstance(x, (np.floating, float)):
         return None if not np.isfinite(x) else float(x)
     if isinstance(x, (np.integer,)):
@@ -96,7 +97,8 @@ def result_to_dict(res: AdjustmentResult, alpha: float = 0.05, ts_k: int = 3, ex
         ],
         "check": {"n": chk["n"], "rmse": chk["rmse"], "max_abs": chk["max_abs"], "units": blk.ground_units},
         "check_points": [
-            {"id": i, "dx": d[0], "dy": d[1], "dz": d[2]} for i, d in zip(chk["ids"], chk["diff"].tolist())
+            {"id": i, "X": k[0], "Y": k[1], "Z": k[2], "dx": d[0], "dy": d[1], "dz": d[2]}
+            for i, k, d in zip(chk["ids"], blk.check_xyz.tolist(), chk["diff"].tolist())
         ],
         "control": {
             "n": int(len(blk.control_point)),
@@ -112,7 +114,8 @@ def result_to_dict(res: AdjustmentResult, alpha: float = 0.05, ts_k: int = 3, ex
             "rms_y": float(np.sqrt(np.mean(res.residuals[:, 1] ** 2))),
             "max_abs_normalised": float(np.max(np.abs(res.normalised_residuals))),
         },
-        "ts": {k: ts[k] for k in ("convention", "k", "x", "y", "all", "max_abs_mean")}
+        "ts": {k: ts[k] for k in ("convention", "name", "k", "x", "y", "all", "classic_x", "classic_y", "classic_all")}
+        | {"max_abs_mean": ts["max_abs_mean"]}
         | {"cell_mean": ts["cell_mean"], "cell_count": ts["cell_count"]},
         "datum": res.datum,
         "images": [
@@ -146,7 +149,7 @@ def result_to_dict(res: AdjustmentResult, alpha: float = 0.05, ts_k: int = 3, ex
     }
     if extra:
         out.update(extra)
-    return _num(out)
+    return jsonable(out)
 
 
 def write_json(obj: dict, path: str) -> None:

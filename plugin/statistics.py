@@ -12,6 +12,7 @@ their σ in arc minutes (rotation convention of ``orthoap.rotation``).
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 from scipy import stats as sps
 
 from .adjustment import AdjustmentResult
@@ -26,6 +27,7 @@ __all__ = [
     "check_differences",
     "point_sigmas",
     "ts_test",
+    "redundancy_numbers",
     "unit_scale_um",
 ]
 
@@ -47,18 +49,43 @@ def _ap_indices(res: AdjustmentResult):
     return out
 
 
+def _ap_point_correlations(res: AdjustmentResult, rows: list[int]):
+    """|ρ| between the APs ``rows`` and every free point coordinate: (n_rows, n_pt, 3), or None.
+
+    Q_bp = −(Qcc W V⁻¹)_bp, the off-diagonal block of the inverse with the points eliminated.
+    """
+    if res.normal is None or res.point_cov is None or not rows or res.sigma0 <= 0:
+        return None
+    m = res.block.n_points
+    qw = (res.normal.W.T @ res.Qcc[rows].T).T.reshape(len(rows), m, 3)
+    qbp = -np.einsum("bpa,pac->bpc", qw, res.Vinv)
+    qpp = np.diagonal(res.point_cov, axis1=1, axis2=2) / res.sigma0**2
+    qbb = np.diag(res.Qcc)[rows]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = np.abs(qbp) / np.sqrt(qbb[:, None, None] * qpp[None])
+    return np.where(qpp[None] > 0, rho, 0.0)
+
+
 def ap_correlations(res: AdjustmentResult) -> dict[int, tuple[float, str]]:
-    """For each AP's reduced index: the largest |ρ| with any other reduced unknown and its partner."""
+    """For each AP's reduced index: the largest |ρ| with any other unknown (orientation, interior
+    orientation, other APs, object points) and that partner's name (points as ``id:X``)."""
     out = {}
     if res.Qcc is None:
         return out
     q = res.Qcc
     d = np.sqrt(np.diag(q))
-    for _, _, i in _ap_indices(res):
+    idx = [i for _, _, i in _ap_indices(res)]
+    rho_pts = _ap_point_correlations(res, idx)
+    for n, i in enumerate(idx):
         rho = q[i] / (d[i] * d)
         rho[i] = 0.0
         k = int(np.argmax(np.abs(rho)))
-        out[i] = (float(abs(rho[k])), res.layout.names[k])
+        best = (float(abs(rho[k])), res.layout.names[k])
+        if rho_pts is not None and rho_pts[n].size:
+            p, a = np.unravel_index(int(np.argmax(rho_pts[n])), rho_pts[n].shape)
+            if rho_pts[n, p, a] > best[0]:
+                best = (float(rho_pts[n, p, a]), f"{res.block.point_ids[p]}:{'XYZ'[a]}")
+        out[i] = best
     return out
 
 
@@ -155,55 +182,122 @@ def check_differences(res: AdjustmentResult) -> dict:
     }
 
 
-def ts_test(res: AdjustmentResult, k: int = 3) -> dict:
-    """The TS test of the image residuals (spec §5) over k × k sub-areas, all images pooled.
+def redundancy_numbers(res: AdjustmentResult, chunk: int = 4000) -> np.ndarray:
+    """Redundancy numbers r (n_obs, 2) of the image coordinates (Σ r = redundancy minus control rows)."""
+    ne = res.normal
+    if ne is None or res.Qcc is None:
+        raise OptionsError("redundancy numbers need an adjustment run with covariance=True")
+    m = len(res.Vinv)
+    vinv = sp.bsr_matrix((res.Vinv, np.arange(m), np.arange(m + 1)), shape=(3 * m, 3 * m)).tocsr()
+    Jp = ne.Jp
+    # bᵀ V⁻¹ b per row: (Jp V⁻¹) ∘ Jp summed over columns.
+    JpV = (Jp @ vinv).tocsr()
+    h = np.asarray(JpV.multiply(Jp).sum(axis=1)).ravel()
+    if res.Qcc.size:
+        Ut = (ne.Jc - JpV @ ne.W.T).tocsr()
+        for s in range(0, Ut.shape[0], chunk):
+            u = Ut[s : s + chunk]
+            h[s : s + chunk] += np.asarray((u @ res.Qcc) * u.toarray()).sum(axis=1) if u.nnz else 0.0
+    return (1.0 - h).reshape(-1, 2)
 
-    TS = (1/K) Σ_i |A_i| √n_i / s_i with A_i the mean residual in sub-area i,
-    n_i the number of residuals there and s_i their empirical standard
-    deviation (ddof = 1). Without systematic error each term is about
-    |N(0, 1)|, so TS ≈ 0.8; TS > 1 flags systematic error. Sub-areas with fewer
-    than 2 residuals are left out. Residuals v = adjusted − measured.
+
+def _sub_areas(res: AdjustmentResult, k: int) -> np.ndarray:
+    """Sub-area index of every observation: column (along x) * k + row (along y), from the -x/-y corner."""
+    blk = res.block
+    ci = blk.obs_camera
+    w = np.array([c.width for c in blk.cameras])[ci]
+    h = np.array([c.height for c in blk.cameras])[ci]
+    x0 = np.array([c.x0 for c in blk.cameras])[ci]
+    y0 = np.array([c.y0 for c in blk.cameras])[ci]
+    u = np.clip(((blk.obs_xy[:, 0] - x0) / w + 0.5) * k, 0, k - 1e-9).astype(int)
+    v = np.clip(((blk.obs_xy[:, 1] - y0) / h + 0.5) * k, 0, k - 1e-9).astype(int)
+    return u * k + v
+
+
+def _mean_variance_ratio(res: AdjustmentResult, sel: np.ndarray, axis: int, r: np.ndarray) -> float:
+    """Σ rᵢ dᵢ² / (d_gᵀ Q_ṽṽ d_g) for the residuals ``sel`` of one axis (1 for uncorrelated residuals).
+
+    d: σᵢ/σ_ref, so zᵀ Q_ṽṽ z is the variance factor of the sum of the raw residuals of the group;
+    zᵀ Q_ṽṽ z = zᵀz − yᵀ Qcc y − pᵀ V⁻¹ p with p = Jpᵀz, y = Jcᵀz − W V⁻¹ p.
+    """
+    ne, blk = res.normal, res.block
+    d = blk.obs_sigma[sel, axis] / res.sigma_ref
+    z = np.zeros(2 * blk.n_obs)
+    z[2 * sel + axis] = d
+    p = ne.Jp.T @ z
+    vp = np.einsum("pab,pb->pa", res.Vinv, p.reshape(-1, 3)).ravel()
+    y = ne.Jc.T @ z - ne.W @ vp
+    q = z @ z - y @ (res.Qcc @ y) - p @ vp
+    return float(np.sum(r[sel, axis] * d**2) / q) if q > 0 else float("nan")
+
+
+def ts_test(res: AdjustmentResult, k: int = 3, convention: str = "corrected", r: np.ndarray | None = None) -> dict:
+    """The TS test of the image residuals (spec §5) over k × k sub-areas of the format, all images pooled.
+
+    classic (spec §5 as written): TS = (1/K) Σ_i |A_i| √n_i / s_i, A_i the mean residual in sub-area i,
+    n_i their number, s_i their empirical standard deviation (ddof = 1).
+
+    corrected (default): each term is multiplied by √(Σ r_j / (1ᵀ Q_vv 1)) over the residuals of the
+    sub-area, the ratio of the variance their mean would have if they were independent to the variance
+    it has in this adjustment (residuals are correlated through the shared orientation and points,
+    which depresses the classic TS below 0.8: about 0.67-0.70 on the simulated blocks). With the
+    correction each term is ≈ |N(0, 1)| without systematic error, so TS ≈ 0.8; TS > 1 flags
+    systematic error. Both values are returned (``classic_*``).
     """
     if k < 1:
         raise OptionsError(f"the number of sub-areas per side must be ≥ 1, got {k}")
-    blk = res.block
-    cams = blk.cameras
-    ci = blk.obs_camera
-    w = np.array([c.width for c in cams])[ci]
-    h = np.array([c.height for c in cams])[ci]
-    x0 = np.array([c.x0 for c in cams])[ci]
-    y0 = np.array([c.y0 for c in cams])[ci]
-    # Sub-areas over the format, measured from the format centre (the PP offset is ignored).
-    u = np.clip(((blk.obs_xy[:, 0] - x0) / w + 0.5) * k, 0, k - 1e-9).astype(int)
-    vv = np.clip(((blk.obs_xy[:, 1] - y0) / h + 0.5) * k, 0, k - 1e-9).astype(int)
-    cell = u * k + vv
-    terms = {"x": [], "y": []}
-    means = np.full((k * k, 2), np.nan)
+    if convention not in ("corrected", "classic"):
+        raise OptionsError(f"TS convention must be 'corrected' or 'classic', got {convention!r}")
+    can_correct = res.normal is not None and res.Qcc is not None
+    if convention == "corrected" and not can_correct:
+        convention = "classic"
+    if convention == "corrected" and r is None:
+        r = redundancy_numbers(res)
+    cell = _sub_areas(res, k)
     counts = np.bincount(cell, minlength=k * k)
+    means = np.full((k * k, 2), np.nan)
+    terms = {"classic": {"x": [], "y": []}, "corrected": {"x": [], "y": []}}
     for a, axis in enumerate("xy"):
-        r = res.residuals[:, a]
-        s1 = np.bincount(cell, weights=r, minlength=k * k)
-        s2 = np.bincount(cell, weights=r * r, minlength=k * k)
+        vals = res.residuals[:, a]
+        s1 = np.bincount(cell, weights=vals, minlength=k * k)
+        s2 = np.bincount(cell, weights=vals * vals, minlength=k * k)
         ok = counts >= 2
         mean = np.where(ok, s1 / np.maximum(counts, 1), np.nan)
-        var = np.where(ok, (s2 - counts * mean**2) / np.maximum(counts - 1, 1), np.nan)
+        var = np.where(ok, (s2 - counts * np.where(ok, mean, 0) ** 2) / np.maximum(counts - 1, 1), np.nan)
         sd = np.sqrt(np.clip(var, 0, None))
-        good = ok & (sd > 0)
-        terms[axis] = np.abs(mean[good]) * np.sqrt(counts[good]) / sd[good]
         means[:, a] = mean
-    tsx = float(np.mean(terms["x"])) if len(terms["x"]) else float("nan")
-    tsy = float(np.mean(terms["y"])) if len(terms["y"]) else float("nan")
-    both = np.concatenate([terms["x"], terms["y"]])
+        for c in np.flatnonzero(ok & (sd > 0)):
+            term = abs(mean[c]) * np.sqrt(counts[c]) / sd[c]
+            terms["classic"][axis].append(term)
+            if convention == "corrected":
+                ratio = _mean_variance_ratio(res, np.flatnonzero(cell == c), a, r)
+                terms["corrected"][axis].append(term * np.sqrt(ratio))
+
+    def _m(v):
+        return float(np.mean(v)) if len(v) else float("nan")
+
+    use = terms[convention]
+    cls = terms["classic"]
+    text = {
+        "classic": "TS = (1/K) sum_i |A_i| sqrt(n_i) / s_i (spec 5 as written)",
+        "corrected": (
+            "TS = (1/K) sum_i |A_i| sqrt(n_i) / s_i * sqrt(sum_i r / 1'Qvv 1) (corrected for correlated residuals)"
+        ),
+    }[convention]
     return {
         "convention": (
-            f"TS = (1/K) sum_i |A_i| sqrt(n_i) / s_i over K = {k}x{k} sub-areas of the format, all images "
-            "pooled, residual v = adjusted - measured, s_i with ddof=1; no systematic error: TS ~ 0.8"
+            f"{convention}: {text}; K = {k}x{k} sub-areas of the format, all images pooled, v = adjusted - "
+            "measured, s_i with ddof = 1; no systematic error: TS ~ 0.8, TS > 1 flags it"
         ),
+        "name": convention,
         "k": k,
-        "x": tsx,
-        "y": tsy,
-        "all": float(np.mean(both)) if both.size else float("nan"),
+        "x": _m(use["x"]),
+        "y": _m(use["y"]),
+        "all": _m(use["x"] + use["y"]),
+        "classic_x": _m(cls["x"]),
+        "classic_y": _m(cls["y"]),
+        "classic_all": _m(cls["x"] + cls["y"]),
         "max_abs_mean": float(np.nanmax(np.abs(means))) if np.isfinite(means).any() else float("nan"),
-        "cell_mean": means,  # (k*k, 2), cell index = column (x) * k + row (y), from -x/-y corner
+        "cell_mean": means,  # (k*k, 2), cell = column (x) * k + row (y), from the -x/-y corner
         "cell_count": counts,
     }

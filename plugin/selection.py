@@ -1,0 +1,107 @@
+"""AP selection by backward elimination (spec §8).
+
+Each step adjusts the block with the current APs and then drops one AP:
+first a highly correlated one (|ρ| above the threshold with any other
+unknown; of two correlated APs the less significant), otherwise the least
+significant one (largest p). It stops when every kept AP is significant and
+none is highly correlated. Every step is recorded.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from .adjustment import AdjustmentResult, AdjustOptions, adjust
+from .block import Block
+from .errors import OptionsError
+from .statistics import ap_table, check_differences, ts_test
+
+__all__ = ["select_aps", "Selection"]
+
+log = logging.getLogger("orthoap")
+
+
+@dataclass(frozen=True)
+class Selection:
+    result: AdjustmentResult  # the final adjustment with the kept APs
+    kept: dict  # camera name -> list of kept AP names
+    dropped: list  # in order: {"camera", "name", "reason"}
+    trace: list  # one row per adjustment: step, dropped, reason, sigma0, check rmse, ts, n_ap
+
+
+def _step_row(step: int, res: AdjustmentResult, dropped: str | None, reason: str | None) -> dict:
+    chk = check_differences(res)
+    ts = ts_test(res)
+    return {
+        "step": step,
+        "dropped": dropped,
+        "reason": reason,
+        "sigma0": res.sigma0,
+        "check_rmse": chk["rmse"],
+        "ts_all": ts["all"],
+        "n_ap": int(sum(c.ap.n for c in res.block.cameras)),
+    }
+
+
+def _choose(rows: list[dict], alpha: float, max_corr: float) -> tuple[dict, str] | None:
+    by_key = {(r["camera"], r["name"]): r for r in rows}
+    corr = [r for r in rows if r["max_corr"] is not None and r["max_corr"] > max_corr]
+    if corr:
+        worst = max(corr, key=lambda r: r["max_corr"])
+        cam, _, partner = worst["max_corr_with"].rpartition(":")
+        other = by_key.get((cam, partner))
+        if other is not None and abs(other["t"]) < abs(worst["t"]):
+            return other, f"|rho| = {worst['max_corr']:.3f} with {worst['camera']}:{worst['name']}, less significant"
+        return worst, f"|rho| = {worst['max_corr']:.3f} with {worst['max_corr_with']}"
+    weak = [r for r in rows if not r["significant"]]
+    if weak:
+        worst = max(weak, key=lambda r: r["p"])
+        return worst, f"not significant: t = {worst['t']:.2f}, p = {worst['p']:.3g} >= {alpha}"
+    return None
+
+
+def select_aps(
+    block: Block,
+    options: AdjustOptions | None = None,
+    alpha: float = 0.05,
+    max_corr: float = 0.85,
+    progress: bool = False,
+) -> Selection:
+    """Backward elimination of APs; ``block``'s cameras carry the full sets to start from."""
+    if not 0 < max_corr <= 1:
+        raise OptionsError(f"the correlation threshold must be in (0, 1], got {max_corr}")
+    opt = options or AdjustOptions()
+    total = sum(c.ap.n for c in block.cameras)
+    res = adjust(block, opt)
+    trace = [_step_row(0, res, None, None)]
+    dropped = []
+    step = 0
+    while True:
+        rows = ap_table(res, alpha)
+        choice = _choose(rows, alpha, max_corr) if rows else None
+        if choice is None:
+            break
+        row, reason = choice
+        step += 1
+        j = next(i for i, c in enumerate(res.block.cameras) if c.name == row["camera"])
+        cam = res.block.cameras[j]
+        keep = [n for n in cam.ap.names if n != row["name"]]
+        values = cam.ap_values[cam.ap.index(keep)] if keep else np.zeros(0)
+        cams = list(res.block.cameras)
+        cams[j] = cam.with_ap(cam.ap.subset(keep), values)
+        res = adjust(res.block.replace(cameras=cams), opt)
+        dropped.append({"camera": row["camera"], "name": row["name"], "reason": reason})
+        trace.append(_step_row(step, res, f"{row['camera']}:{row['name']}", reason))
+        log.debug("selection step %d: dropped %s (%s)", step, row["name"], reason)
+        if progress:
+            done = len(dropped)
+            bar = "#" * int(30 * done / max(total, 1))
+            print(f"\rselecting APs [{bar:<30s}] {done}/{total} dropped", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    kept = {c.name: list(c.ap.names) for c in res.block.cameras}
+    return Selection(res, kept, dropped, trace)
