@@ -380,6 +380,9 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
     ne = _normal(block, lay, w)
     # The rank check runs on the undamped reduced matrix of the start values, and again at the end.
     _rank_check_at(ne, lay, opt)
+    n_obs = 2 * block.n_obs + int(np.count_nonzero(w[1])) + int(np.count_nonzero(w[2])) * (lay.eo_offset >= 0)
+    n_unk = lay.n + int(lay.free_point.sum())
+    red = n_obs - n_unk
     cost = ne.cost
     lam = opt.initial_damping
     status, it = 0, 0
@@ -407,8 +410,11 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         rel = (cost - new_cost) / max(cost, 1e-300)
         state, cost = trial, new_cost
         lam = max(lam / 10.0, 1e-12)
-        history.append({"iteration": it, "cost": cost, "damping": lam, "max_move": max_move / sigma_ref})
-        log.info("iteration %d: cost %.6g, largest step effect %.3g σ, λ %.1e", it, cost, max_move / sigma_ref, lam)
+        s0 = float(np.sqrt(cost / red)) if red > 0 else float("nan")
+        history.append({"iteration": it, "sigma0": s0, "cost": cost, "damping": lam, "max_move": max_move / sigma_ref})
+        log.info(
+            "iteration %d: sigma0 %.4g %s, largest step effect %.3g σ", it, s0, block.image_units, max_move / sigma_ref
+        )
         ne = _normal(state, lay, w)
         if max_move <= opt.step_tol * sigma_ref:
             status = 1
@@ -416,9 +422,6 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         if rel < opt.ftol:
             status = 2
             break
-    n_obs = 2 * block.n_obs + int(np.count_nonzero(w[1])) + int(np.count_nonzero(w[2])) * (lay.eo_offset >= 0)
-    n_unk = lay.n + int(lay.free_point.sum())
-    red = n_obs - n_unk
     cost_final = ne.cost
     sigma0 = float(np.sqrt(cost_final / red)) if red > 0 else float("nan")
     pred = predict(state)
