@@ -17,8 +17,8 @@ from .errors import OrthoapError
 __all__ = ["main", "COMMANDS"]
 
 # Each module in orthoap.commands defines NAME, HELP, add_arguments(parser) and run(args) -> int.
-COMMANDS = ["demo", "simulate", "adjust"]
-OPTIONAL_COMMANDS = ["compare", "study", "report", "export"]
+COMMANDS = ["demo", "simulate", "adjust", "report", "study"]
+OPTIONAL_COMMANDS = ["compare", "export"]
 
 
 def _modules():

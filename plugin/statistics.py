@@ -28,6 +28,7 @@ __all__ = [
     "point_sigmas",
     "ts_test",
     "redundancy_numbers",
+    "residual_cofactors",
     "unit_scale_um",
 ]
 
@@ -182,23 +183,50 @@ def check_differences(res: AdjustmentResult) -> dict:
     }
 
 
-def redundancy_numbers(res: AdjustmentResult, chunk: int = 4000) -> np.ndarray:
-    """Redundancy numbers r (n_obs, 2) of the image coordinates (Σ r = redundancy minus control rows)."""
+def residual_cofactors(res: AdjustmentResult, chunk: int = 4000) -> np.ndarray:
+    """Cofactor blocks Q_ṽṽ (n_obs, 2, 2) of the weighted image residuals (x, y of one observation).
+
+    Q_ṽṽ = I − Ã Q Ãᵀ in the weighted form (P = I); its diagonal are the redundancy numbers.
+    """
     ne = res.normal
     if ne is None or res.Qcc is None:
-        raise OptionsError("redundancy numbers need an adjustment run with covariance=True")
+        raise OptionsError("residual cofactors need an adjustment run with covariance=True")
     m = len(res.Vinv)
     vinv = sp.bsr_matrix((res.Vinv, np.arange(m), np.arange(m + 1)), shape=(3 * m, 3 * m)).tocsr()
     Jp = ne.Jp
-    # bᵀ V⁻¹ b per row: (Jp V⁻¹) ∘ Jp summed over columns.
     JpV = (Jp @ vinv).tocsr()
-    h = np.asarray(JpV.multiply(Jp).sum(axis=1)).ravel()
+    k = Jp.shape[0] // 2
+    # bᵀ V⁻¹ b for the row pairs (x, x), (y, y), (x, y) of each observation
+    bx, by = Jp[0::2], Jp[1::2]
+    vx, vy = JpV[0::2], JpV[1::2]
+    h = np.zeros((k, 3))
+    h[:, 0] = np.asarray(vx.multiply(bx).sum(axis=1)).ravel()
+    h[:, 1] = np.asarray(vy.multiply(by).sum(axis=1)).ravel()
+    h[:, 2] = np.asarray(vx.multiply(by).sum(axis=1)).ravel()
     if res.Qcc.size:
         Ut = (ne.Jc - JpV @ ne.W.T).tocsr()
-        for s in range(0, Ut.shape[0], chunk):
-            u = Ut[s : s + chunk]
-            h[s : s + chunk] += np.asarray((u @ res.Qcc) * u.toarray()).sum(axis=1) if u.nnz else 0.0
-    return (1.0 - h).reshape(-1, 2)
+        step = 2 * (chunk // 2)
+        for s in range(0, Ut.shape[0], step):
+            u = Ut[s : s + step]
+            if not u.nnz:
+                continue
+            uq = np.asarray(u @ res.Qcc)
+            ud = u.toarray()
+            o = s // 2
+            n = u.shape[0] // 2
+            h[o : o + n, 0] += np.sum(uq[0::2] * ud[0::2], axis=1)
+            h[o : o + n, 1] += np.sum(uq[1::2] * ud[1::2], axis=1)
+            h[o : o + n, 2] += np.sum(uq[0::2] * ud[1::2], axis=1)
+    q = np.empty((k, 2, 2))
+    q[:, 0, 0] = 1.0 - h[:, 0]
+    q[:, 1, 1] = 1.0 - h[:, 1]
+    q[:, 0, 1] = q[:, 1, 0] = -h[:, 2]
+    return q
+
+
+def redundancy_numbers(res: AdjustmentResult) -> np.ndarray:
+    """Redundancy numbers r (n_obs, 2) of the image coordinates (Σ r = redundancy minus control rows)."""
+    return np.diagonal(residual_cofactors(res), axis1=1, axis2=2).copy()
 
 
 def _sub_areas(res: AdjustmentResult, k: int) -> np.ndarray:

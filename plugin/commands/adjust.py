@@ -1,17 +1,23 @@
-"""orthoap adjust: adjust a block with an AP set and write the statistics as JSON."""
+"""orthoap adjust: adjust a block with an AP set, analyse it, write JSON / HTML, check QA thresholds."""
 
 from __future__ import annotations
 
 import argparse
+import logging
 
-from orthoap.adjustment import AdjustOptions, adjust
+from orthoap.adjustment import AdjustOptions
+from orthoap.analysis import AnalysisOptions, analyse, qa_check
 from orthoap.block import with_ap_set
-from orthoap.results import result_to_dict, write_json
+from orthoap.errors import OptionsError
+from orthoap.report_html import write_report
+from orthoap.results import write_json
 
 from .inputs import add_input_arguments, load_input
 
 NAME = "adjust"
-HELP = "self-calibrating bundle block adjustment of a block (frame-measurement folder or model)"
+HELP = "self-calibrating bundle block adjustment of a block (frame-measurement folder or model), with its analysis"
+
+log = logging.getLogger("orthoap")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -21,8 +27,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interior", action="store_true", help="also refine c, x0, y0 per camera")
     p.add_argument("--max-iterations", type=int, default=AdjustOptions().max_iterations)
     p.add_argument("--solver", choices=["auto", "dense", "sparse"], default="auto")
-    p.add_argument("--alpha", type=float, default=0.05, help="significance level of the AP t-tests")
-    p.add_argument("--json", default=None, help="write the result as JSON here")
+    g = p.add_argument_group("analysis")
+    g.add_argument("--alpha", type=float, default=0.05, help="significance level of the AP t- and F-tests")
+    g.add_argument("--max-corr", type=float, default=0.85, help="|rho| above which an AP is flagged as correlated")
+    g.add_argument("--f-test", action="append", default=[], help="extra group F-test, e.g. b3,b8 (repeatable)")
+    g.add_argument("--ts-k", type=int, default=3, help="sub-areas per side of the TS test")
+    g.add_argument("--select", action="store_true", help="backward AP selection (significance and correlation)")
+    g.add_argument("--snoop", action="store_true", help="list observations failing Baarda's w-test")
+    g.add_argument("--reject", action="store_true", help="data snooping with rejection, then re-adjust")
+    g.add_argument("--robust", action="store_true", help="iteratively reweighted (Huber) adjustment")
+    g.add_argument("--alpha0", type=float, default=0.001, help="significance level of the w-test")
+    o = p.add_argument_group("output and QA")
+    o.add_argument("--json", default=None, help="write the result as JSON here")
+    o.add_argument("--report", default=None, help="write report.json and report.html into this folder")
+    o.add_argument("--max-ts", type=float, default=None, help="QA: fail (exit 1) when TS(all) exceeds this")
+    o.add_argument("--max-sigma0", type=float, default=None, help="QA: fail when sigma0 (image units) exceeds this")
+    o.add_argument("--max-check-rmse", type=float, default=None, help="QA: fail when a check RMSE (ground) exceeds it")
 
 
 def summary_lines(d: dict) -> list[str]:
@@ -34,22 +54,54 @@ def summary_lines(d: dict) -> list[str]:
     ]
     r = d["check"]["rmse"]
     if d["check"]["n"]:
-        lines.append(
-            f"check points ({d['check']['n']}): RMSE X {r['x']:.4f}  Y {r['y']:.4f}  Z {r['z']:.4f} {u['ground']}"
-        )
-    sig = [a["name"] for a in d["ap"] if a["significant"]]
+        lines.append(f"check points ({d['check']['n']}): RMSE X {r['x']:.4f}  Y {r['y']:.4f}  Z {r['z']:.4f} {u['ground']}")
     if d["ap"]:
-        lines.append(f"significant APs (alpha {d.get('alpha', 0.05)}): {', '.join(sig) or 'none'}")
+        sig = [a["name"] for a in d["ap"] if a["significant"]]
+        lines.append(f"significant APs (alpha {d.get('thresholds', {}).get('alpha', 0.05)}): {', '.join(sig) or 'none'}")
+        corr = [f"{a['name']}~{a['max_corr_with']} ({a['max_corr']:.2f})" for a in d["ap"] if a.get("highly_correlated")]
+        if corr:
+            lines.append("highly correlated: " + ", ".join(corr))
+    if d.get("selection"):
+        kept = "; ".join(f"{k}: {', '.join(v) or 'none'}" for k, v in d["selection"]["kept"].items())
+        lines.append(f"selection kept {kept} after {len(d['selection']['dropped'])} drops")
+    bl = d.get("blunders") or {}
+    if bl.get("method"):
+        lines.append(f"gross errors ({bl['method']}): {len(bl['flagged'])} flagged")
     ts = d["ts"]
-    lines.append(f"TS test: x {ts['x']:.2f}  y {ts['y']:.2f}  all {ts['all']:.2f} (> 1: systematic error)")
+    lines.append(f"TS test: x {ts['x']:.2f}  y {ts['y']:.2f}  all {ts['all']:.2f} (> 1: systematic error; {ts['name']})")
     return lines
 
 
+def options_from_args(a: argparse.Namespace) -> AnalysisOptions:
+    groups = tuple(tuple(n.strip() for n in g.split(",") if n.strip()) for g in a.f_test)
+    return AnalysisOptions(
+        adjust=AdjustOptions(refine_interior=a.interior, max_iterations=a.max_iterations, solver=a.solver),
+        alpha=a.alpha,
+        max_corr=a.max_corr,
+        select=a.select,
+        snoop=a.snoop,
+        reject=a.reject,
+        robust=a.robust,
+        alpha0=a.alpha0,
+        ts_k=a.ts_k,
+        f_groups=groups,
+        progress=a.select,
+    )
+
+
 def run(a: argparse.Namespace) -> int:
+    if a.ts_k < 1:
+        raise OptionsError("--ts-k must be at least 1")
     block = with_ap_set(load_input(a), a.ap, a.base)
-    res = adjust(block, AdjustOptions(refine_interior=a.interior, max_iterations=a.max_iterations, solver=a.solver))
-    d = result_to_dict(res, alpha=a.alpha, extra={"alpha": a.alpha, "input": str(a.input)})
+    d, _ = analyse(block, options_from_args(a))
+    d["input"] = str(a.input)
+    fails = qa_check(d, a.max_ts, a.max_sigma0, a.max_check_rmse)
     if a.json:
         write_json(d, a.json)
+    if a.report:
+        _, page = write_report(d, a.report)
+        log.info("report written to %s", page)
     print("\n".join(summary_lines(d)))
-    return 0 if res.success else 1
+    for f in fails:
+        print(f"QA failed: {f}")
+    return 1 if fails else 0
