@@ -49,13 +49,13 @@ PATB-style files (assumptions about the variants, stated):
 
 from __future__ import annotations
 
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from orthoap.ap import AP_SET_NAMES, ap_set
+from orthoap.atomic import write_text_atomic
 from orthoap.block import CONTROL_KINDS, Block, control_sigma
 from orthoap.camera import Camera
 from orthoap.errors import AdapterError, OrthoapError
@@ -299,15 +299,7 @@ def _fmt(v: float) -> str:
 
 
 def _write_text(path: Path, lines: list[str]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".orthoap-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write("\n".join(lines) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, "\n".join(lines) + "\n")
 
 
 def write_frame_block(block: Block, folder, points: bool = True) -> None:

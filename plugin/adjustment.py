@@ -363,6 +363,8 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
     """Adjust ``block``; refuse (DatumError / RankDeficientError) when it is not determinable."""
     t0 = time.perf_counter()
     opt = options or AdjustOptions()
+    if not isinstance(block, Block):
+        raise OptionsError(f"adjust() takes a Block, got {type(block).__name__}")
     opt.check()
     block.check()
     if block.n_obs == 0:

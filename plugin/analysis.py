@@ -14,11 +14,11 @@ import numpy as np
 
 from .adjustment import AdjustmentResult, AdjustOptions, adjust
 from .block import Block
-from .blunders import redundancy_numbers, robust_adjust, snoop
+from .blunders import robust_adjust, snoop
 from .errors import OptionsError
 from .results import jsonable, result_to_dict
 from .selection import select_aps
-from .statistics import f_test
+from .statistics import f_test, redundancy_numbers
 
 __all__ = ["AnalysisOptions", "analyse", "per_image_table", "plot_data", "qa_check"]
 

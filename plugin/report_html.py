@@ -11,9 +11,10 @@ import base64
 import html
 import io
 import os
-import tempfile
 
 import numpy as np
+
+from .atomic import write_text_atomic
 
 __all__ = ["render_html", "write_report"]
 
@@ -96,7 +97,7 @@ def _quiver(ax, x, y, u, v, title, unit_label):
     n = max(int(np.sqrt(max(ok.sum(), 1))), 1)
     scale = ref / (0.8 * span / n)  # the longest arrow spans most of a cell
     q = ax.quiver(x[ok], y[ok], u[ok], v[ok], angles="xy", scale_units="xy", scale=scale, color="C3", width=0.004)
-    ax.quiverkey(q, 0.8, 1.03, ref, f"{ref:.3g} {unit_label}", labelpos="E", coordinates="axes")
+    ax.quiverkey(q, 0.75, -0.16, ref, f"{ref:.3g} {unit_label}", labelpos="E", coordinates="axes")
     ax.set_title(title, fontsize=10, loc="left")
     ax.set_aspect("equal")
 
@@ -137,7 +138,9 @@ def _ts_plot(d: dict) -> str:
     c = (np.arange(k) + 0.5) / k - 0.5
     cx, cy = np.meshgrid(c, c, indexing="ij")
     fig, ax = _figure(4.2, 4.0)
-    _quiver(ax, cx.ravel(), cy.ravel(), cm[:, 0], cm[:, 1], f"TS grid {k}×{k}: sub-area mean residuals", d["units"]["image"])
+    _quiver(
+        ax, cx.ravel(), cy.ravel(), cm[:, 0], cm[:, 1], f"TS grid {k}×{k}: sub-area mean residuals", d["units"]["image"]
+    )
     for g in np.linspace(-0.5, 0.5, k + 1):
         ax.axvline(g, color="#ccc", lw=0.8)
         ax.axhline(g, color="#ccc", lw=0.8)
@@ -204,22 +207,32 @@ def render_html(d: dict, title: str = "orthoap self-calibration report") -> str:
         status = '<span class="ok">passed</span>' if qa["passed"] else '<span class="bad">FAILED</span>'
         parts.append(f"<p>QA thresholds {_e(qa['thresholds'])}: {status} {_e('; '.join(qa['failed']))}</p>")
     rm = chk["rmse"]
+
+    def three(a, b, c, fmt="{:.2f}"):
+        return f"{_f(a, fmt)} / {_f(b, fmt)} / {_f(c, fmt)}"
+
     summary = [
         ["σ0", s0],
         ["a-priori σ (σ_ref)", _f(d["sigma_ref"])],
         ["redundancy", d["redundancy"]],
         ["observations / unknowns", f"{d['n_observations']} / {d['n_unknowns']}"],
-        [f"check points: n, RMSE X / Y / Z ({u['ground']})", f"{chk['n']}: {_f(rm['x'])} / {_f(rm['y'])} / {_f(rm['z'])}"],
-        ["TS x / y / all", f"{_f(ts['x'], '{:.2f}')} / {_f(ts['y'], '{:.2f}')} / {_f(ts['all'], '{:.2f}')}"],
-        ["TS classic (spec §5 as written) x / y / all",
-         f"{_f(ts.get('classic_x'), '{:.2f}')} / {_f(ts.get('classic_y'), '{:.2f}')} / {_f(ts.get('classic_all'), '{:.2f}')}"],
+        [
+            f"check points: n, RMSE X / Y / Z ({u['ground']})",
+            f"{chk['n']}: " + three(rm["x"], rm["y"], rm["z"], "{:.4g}"),
+        ],
+        ["TS x / y / all", three(ts["x"], ts["y"], ts["all"])],
+        [
+            "TS classic (spec §5 as written) x / y / all",
+            three(ts.get("classic_x"), ts.get("classic_y"), ts.get("classic_all")),
+        ],
         ["largest sub-area mean residual", f"{_f(ts['max_abs_mean'])} {u['image']}"],
         ["wall time", f"{d['wall_s']:.2f} s"],
-    ]  # fmt: skip
+    ]
     parts.append("<h2>Summary</h2>" + _table(["", "value"], summary))
     parts.append(f"<p><small>TS convention: {_e(ts['convention'])}</small></p>")
     if d["ap"]:
         thr = d.get("thresholds", {}).get("max_corr", 0.85)
+        scale, ap_unit = (1000.0, "µm") if u["ap"] == "mm" else (1.0, u["ap"])
         rows = []
         for a in d["ap"]:
             corr_cls = "bad" if a["max_corr"] is not None and a["max_corr"] > thr else ""
@@ -227,8 +240,8 @@ def render_html(d: dict, title: str = "orthoap self-calibration report") -> str:
                 [
                     _e(a["camera"]),
                     _e(a["name"]),
-                    _f(a["value"]),
-                    _f(a["sigma"]),
+                    _f(None if a["value"] is None else a["value"] * scale),
+                    _f(None if a["sigma"] is None else a["sigma"] * scale),
                     _f(a["t"], "{:.2f}"),
                     _f(a["p"], "{:.3g}"),
                     (_f(a["significant"]), "ok" if a["significant"] else ""),
@@ -237,10 +250,13 @@ def render_html(d: dict, title: str = "orthoap self-calibration report") -> str:
                 ]
             )
         parts.append(
-            f"<h2>Additional parameters ({_e(u['ap'])})</h2>"
+            f"<h2>Additional parameters ({_e(ap_unit)})</h2>"
             + _table(["camera", "AP", "value", "σ", "t", "p", "significant", "max |ρ|", "with"], rows, left=2)
         )
-        frows = [[_e(f.get("label", "all")), _e(",".join(f["names"])), f["m"], _f(f["F"]), _f(f["p"], "{:.3g}")] for f in d["f_test"]]
+        frows = [
+            [_e(f.get("label", "all")), _e(",".join(f["names"])), f["m"], _f(f["F"]), _f(f["p"], "{:.3g}")]
+            for f in d["f_test"]
+        ]
         parts.append("<h3>F-tests</h3>" + _table(["test", "APs", "m", "F", "p"], frows, left=2))
     parts.append("<h2>Residuals</h2><div class='figs'>" + _ts_plot(d) + _camera_plots(d) + "</div>")
     parts.append("<h2>Check points</h2><div class='figs'>" + _check_plots(d) + "</div>")
@@ -282,22 +298,13 @@ def render_html(d: dict, title: str = "orthoap self-calibration report") -> str:
     )
 
 
-def write_report(d: dict, folder: str, name: str = "report") -> tuple[str, str]:
-    """Write ``name.json`` and ``name.html`` into ``folder`` atomically; returns both paths."""
+def write_report(d: dict, folder, name: str = "report") -> tuple[str, str]:
+    """Write ``name.json`` and ``name.html`` into ``folder``, each atomically; returns both paths."""
     from .results import write_json
 
-    os.makedirs(folder, exist_ok=True)
     jpath = os.path.join(folder, f"{name}.json")
     hpath = os.path.join(folder, f"{name}.html")
-    page = render_html(d)
+    page = render_html(d)  # rendered before anything is written
     write_json(d, jpath)
-    fd, tmp = tempfile.mkstemp(prefix=".orthoap-", suffix=".html", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(page)
-        os.replace(tmp, hpath)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(hpath, page)
     return jpath, hpath

@@ -7,12 +7,11 @@ Keys carry their units (``_m``, ``_deg``, ``_arcmin``) or state them in
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 
 import numpy as np
 
 from .adjustment import AdjustmentResult
+from .atomic import write_text_atomic
 from .statistics import ap_table, check_differences, f_test, orientation_table, point_sigmas, ts_test, unit_scale_um
 
 __all__ = ["SCHEMA_VERSION", "result_to_dict", "write_json", "jsonable"]
@@ -152,17 +151,6 @@ def result_to_dict(res: AdjustmentResult, alpha: float = 0.05, ts_k: int = 3, ex
     return jsonable(out)
 
 
-def write_json(obj: dict, path: str) -> None:
+def write_json(obj: dict, path) -> None:
     """Write JSON atomically (temporary file in the same folder, then rename)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".orthoap-", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1, allow_nan=False)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")

@@ -54,11 +54,15 @@ def summary_lines(d: dict) -> list[str]:
     ]
     r = d["check"]["rmse"]
     if d["check"]["n"]:
-        lines.append(f"check points ({d['check']['n']}): RMSE X {r['x']:.4f}  Y {r['y']:.4f}  Z {r['z']:.4f} {u['ground']}")
+        n = d["check"]["n"]
+        lines.append(f"check points ({n}): RMSE X {r['x']:.4f}  Y {r['y']:.4f}  Z {r['z']:.4f} {u['ground']}")
     if d["ap"]:
         sig = [a["name"] for a in d["ap"] if a["significant"]]
-        lines.append(f"significant APs (alpha {d.get('thresholds', {}).get('alpha', 0.05)}): {', '.join(sig) or 'none'}")
-        corr = [f"{a['name']}~{a['max_corr_with']} ({a['max_corr']:.2f})" for a in d["ap"] if a.get("highly_correlated")]
+        alpha = d.get("thresholds", {}).get("alpha", 0.05)
+        lines.append(f"significant APs (alpha {alpha}): {', '.join(sig) or 'none'}")
+        corr = [
+            f"{a['name']}~{a['max_corr_with']} ({a['max_corr']:.2f})" for a in d["ap"] if a.get("highly_correlated")
+        ]
         if corr:
             lines.append("highly correlated: " + ", ".join(corr))
     if d.get("selection"):
@@ -68,7 +72,9 @@ def summary_lines(d: dict) -> list[str]:
     if bl.get("method"):
         lines.append(f"gross errors ({bl['method']}): {len(bl['flagged'])} flagged")
     ts = d["ts"]
-    lines.append(f"TS test: x {ts['x']:.2f}  y {ts['y']:.2f}  all {ts['all']:.2f} (> 1: systematic error; {ts['name']})")
+    lines.append(
+        f"TS test: x {ts['x']:.2f}  y {ts['y']:.2f}  all {ts['all']:.2f} (> 1: systematic error, {ts['name']})"
+    )
     return lines
 
 
