@@ -164,7 +164,7 @@ def read_frame_block(folder) -> Block:
         try:
             cam = Camera(tok[0], c, x0, y0, w, h, ap_set(name, b), units=units)
         except OrthoapError as exc:
-            raise AdapterError(f"camera {tok[0]}: {exc}", str(p), n) from None
+            raise AdapterError(str(exc), str(p), n) from None
         cam_lines.append((n, tok[0]))
         cam_index[tok[0]] = len(cams)
         cams.append(cam)

@@ -71,6 +71,15 @@ def check_datum(block: Block, refine_exterior: bool, refine_points: bool) -> Non
                 f"{weak.size} object point(s) are seen in fewer than two images and are not fully "
                 f"controlled, so they cannot be intersected (e.g. {names}); remove them or add observations"
             )
+    if refine_exterior:
+        per_image = np.bincount(block.obs_image, minlength=block.n_images)
+        few = np.flatnonzero(per_image < 3)
+        if few.size:
+            names = ", ".join(f"{block.image_ids[i]} ({per_image[i]})" for i in few[:8])
+            raise DatumError(
+                f"{few.size} image(s) have fewer than 3 measured points and cannot be oriented: {names}; "
+                "remove them or measure more points (at least 3, better 6 or more, spread over the image)"
+            )
     if not (refine_exterior and refine_points):
         return
     plan, height = _control_sets(block)
