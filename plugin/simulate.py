@@ -136,10 +136,8 @@ def _control_layout(spec: SimulationSpec, xy: np.ndarray, B: float, A: float):
     ys = np.arange(y0, y1 + 1e-6, A / 2)
     if ys[-1] < y1 - 1e-6:
         ys = np.append(ys, y1)
-    # the corners first (with a wider reach: the outermost columns hold only tie-row points), then the rest
-    full = _pick(xy, np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]), used, 2 * tol)
     targets = [(x, y0) for x in xs] + [(x, y1) for x in xs] + [(x0, y) for y in ys] + [(x1, y) for y in ys]
-    full += _pick(xy, np.array(targets), used, tol)
+    full = _pick(xy, np.array(targets), used, tol)
     chains = np.arange(x0 + chain_dx, x1 - 0.5 * B, chain_dx)
     ych = np.arange(y0, y1 + 1e-6, A / 2)
     height = _pick(xy, np.array([(x, y) for x in chains for y in ych]).reshape(-1, 2), used, tol)

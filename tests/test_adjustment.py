@@ -135,11 +135,11 @@ def test_agrees_with_scipy_least_squares():
     X0[blk.control_point] = blk.control_xyz
     n, nap = blk.n_images, 12
 
-    def unpack(q):
-        C = q[: 3 * n].reshape(n, 3)
+    def unpack(q):  # unknowns as increments from the start values (good finite-difference steps)
+        C = blk.C + q[: 3 * n].reshape(n, 3)
         R = blk.R @ exp_so3(q[3 * n : 6 * n].reshape(n, 3))
         X = X0.copy()
-        X[free] = q[6 * n : 6 * n + free.sum()]
+        X[free] += q[6 * n : 6 * n + free.sum()]
         cam = blk.cameras[0].with_ap(blk.cameras[0].ap, q[-nap:])
         return blk.replace(C=C, R=R, X=X, cameras=[cam])
 
@@ -147,7 +147,7 @@ def test_agrees_with_scipy_least_squares():
         b = unpack(q)
         return ((predict(b).xy - b.obs_xy) / b.obs_sigma).ravel()
 
-    q0 = np.concatenate([blk.C.ravel(), np.zeros(3 * n), X0[free], np.zeros(nap)])
+    q0 = np.zeros(6 * n + free.sum() + nap)
     ls = least_squares(fun, q0, jac="3-point", method="trf", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15)
     ref = unpack(ls.x)
     span = np.ptp(ref.X, axis=0).max()
