@@ -70,7 +70,10 @@ __all__ = [
     "frame_from_pixels",
     "pixels_from_frame",
     "reconstruction_from_block",
+    "export_point_ids",
     "fit_colmap_camera",
+    "init_camera",
+    "source_cameras",
     "write_reconstruction",
     "undistortion_maps",
     "undistort_images",
@@ -359,7 +362,35 @@ def _colmap_camera(spec: dict) -> pycolmap.Camera:
     )
 
 
-def _source_cameras(block: Block) -> list[pycolmap.Camera]:
+_PARAM_ALIASES = {"k": "k1"}
+
+
+def init_camera(src: pycolmap.Camera, model: str) -> pycolmap.Camera:
+    """A ``model`` camera started from ``src``: same focal length(s), principal point and matching coefficients.
+
+    Coefficients are matched by name (SIMPLE_RADIAL's k is OPENCV's k1); the rest start at 0.
+    """
+    try:
+        cam = pycolmap.Camera.create_from_model_name(int(src.camera_id), model, 1.0, int(src.width), int(src.height))
+    except Exception as exc:
+        raise OptionsError(f"unknown COLMAP camera model {model!r} ({exc})") from None
+    fx, fy, cx, cy = _intrinsics(src)
+    p = np.asarray(cam.params, float)
+    fi = list(cam.focal_length_idxs())
+    p[fi] = [fx, fy][: len(fi)] if len(fi) == 2 else [np.sqrt(fx * fy)]
+    p[list(cam.principal_point_idxs())] = [cx, cy]
+    names = [n.strip() for n in cam.params_info.split(",")]
+    src_names = [_PARAM_ALIASES.get(n.strip(), n.strip()) for n in src.params_info.split(",")]
+    src_p = np.asarray(src.params, float)
+    for k in cam.extra_params_idxs():
+        n = _PARAM_ALIASES.get(names[k], names[k])
+        if n in src_names:
+            p[k] = src_p[src_names.index(n)]
+    cam.params = p
+    return cam
+
+
+def source_cameras(block: Block) -> list[pycolmap.Camera]:
     meta = block.meta.get("colmap")
     if meta is None:
         raise OptionsError("this block was not imported from COLMAP; give cameras='pinhole'")
@@ -389,6 +420,14 @@ def _corrected_pixels(block: Block, j: int, uv: np.ndarray, src: pycolmap.Camera
     return np.column_stack([p[2] + ideal[:, 0], p[3] - ideal[:, 1] / s])
 
 
+def export_point_ids(block: Block) -> np.ndarray:
+    """COLMAP point3D id of every block point in ``reconstruction_from_block``: the imported id, or new ones."""
+    pid = np.asarray(block.meta["colmap"]["point3D_id"], np.int64).copy()
+    extra = np.flatnonzero(pid < 0)
+    pid[extra] = (pid.max(initial=0) + 1) + np.arange(extra.size)
+    return pid
+
+
 def reconstruction_from_block(block: Block, cameras: str | list = "original", points=True) -> pycolmap.Reconstruction:
     """A pycolmap Reconstruction of the block's current poses, points and observations.
 
@@ -407,7 +446,7 @@ def reconstruction_from_block(block: Block, cameras: str | list = "original", po
     if meta is None:
         raise OptionsError("the block carries no COLMAP bookkeeping (meta['colmap']); import it with read_colmap")
     distortion = meta["distortion"]
-    src = _source_cameras(block)
+    src = source_cameras(block)
     if isinstance(cameras, str):
         if cameras not in ("original", "pinhole"):
             raise OptionsError(f"cameras must be 'original', 'pinhole' or a list of cameras, got {cameras!r}")
@@ -432,13 +471,10 @@ def reconstruction_from_block(block: Block, cameras: str | list = "original", po
     if len(img_ids) != block.n_images or len(p2d) != n_obs or len(pid) != n_pt:
         raise OptionsError("meta['colmap'] does not match the block's images, points or observations")
     # Observations that are not keypoints of the source: append them to their image.
-    new_pid = pid.copy()
-    extra = np.flatnonzero(new_pid < 0)
-    new_pid[extra] = (pid.max(initial=0) + 1) + np.arange(extra.size)
+    new_pid = export_point_ids(block)
     obs_idx = p2d.copy()
     order = np.argsort(block.obs_image, kind="stable")
     split = np.searchsorted(block.obs_image[order], np.arange(block.n_images + 1))
-    cam_pos = {int(c.camera_id): k for k, c in enumerate(src)}
     for j in range(block.n_images):
         k = int(block.image_camera[j])
         s_cam = src[k]
@@ -462,7 +498,6 @@ def reconstruction_from_block(block: Block, cameras: str | list = "original", po
             name=str(block.image_ids[j]), keypoints=kp, camera_id=int(s_cam.camera_id), image_id=int(img_ids[j])
         )
         rec.add_image_with_trivial_frame(im, _cam_from_world(block.R[j], block.C[j]))
-    del cam_pos
     if points:
         rgb = np.asarray(meta.get("point_rgb", np.zeros((0, 3))), np.uint8)
         rgb = np.vstack([rgb, np.full((n_pt - len(rgb), 3), 255, np.uint8)]) if len(rgb) < n_pt else rgb
@@ -533,7 +568,7 @@ def fit_colmap_camera(block: Block, j: int, model: str = "OPENCV", n_grid: int =
     if model not in _FIT_MODELS:
         raise OptionsError(f"fit model must be one of {_FIT_MODELS}, got {model!r}")
     meta = block.meta["colmap"]
-    src = _source_cameras(block)[j]
+    src = source_cameras(block)[j]
     distortion = meta["distortion"]
     pin, s = _pinhole_for(block.cameras[j], src, distortion)
     raw = _grid(int(src.width), int(src.height), n_grid)
@@ -564,7 +599,7 @@ def fit_colmap_camera(block: Block, j: int, model: str = "OPENCV", n_grid: int =
 def undistortion_maps(block: Block, j: int, chunk_rows: int = 256) -> tuple[np.ndarray, np.ndarray]:
     """cv2.remap maps (float32, height × width) from the PINHOLE image of camera ``j`` to the raw image."""
     meta = block.meta["colmap"]
-    src = _source_cameras(block)[j]
+    src = source_cameras(block)[j]
     distortion = meta["distortion"]
     cam = block.cameras[j]
     pin, s = _pinhole_for(cam, src, distortion)

@@ -43,7 +43,15 @@ from orthoap.errors import AdapterError, DatumError, OptionsError
 from .colmap import DEFAULT_DISTORTION, block_from_reconstruction, frame_from_pixels
 from .gcp import GroundControl, LocalFrame, split_check
 
-__all__ = ["GeorefOptions", "GeorefProject", "triangulate_marks", "fit_similarity", "georeference", "json_extra"]
+__all__ = [
+    "GeorefOptions",
+    "GeorefProject",
+    "triangulate_marks",
+    "fit_similarity",
+    "georeference",
+    "thin_points",
+    "json_extra",
+]
 
 log = logging.getLogger("orthoap")
 
@@ -210,7 +218,7 @@ class GeorefProject:
     report: dict = field(default_factory=dict)
 
 
-def _thin(block: Block, max_points: int) -> Block:
+def thin_points(block: Block, max_points: int) -> Block:
     """Keep at most ``max_points`` tie points, spread in plan: one per grid cell, longest track first."""
     if max_points is None or block.n_points <= max_points:
         return block
@@ -273,7 +281,7 @@ def georeference(
     geo = pycolmap.Reconstruction(rec)
     geo.transform(sim)
     block = block_from_reconstruction(geo, opt.distortion, opt.tie_sigma_px, opt.base_px, source)
-    block = _thin(block, opt.max_points)
+    block = thin_points(block, opt.max_points)
     # targets as points
     tri_local = np.full((gc.n, 3), np.nan)
     tri_local[tri.ok] = _apply(sim, tri.xyz[tri.ok])

@@ -1,0 +1,513 @@
+"""Native vs AP: COLMAP's own bundle adjustment with its camera models against orthoap's AP sets, same block.
+
+Both sides start from the same georeferenced block (``orthoap.adapters.georef``)
+and see the same observations: the tie points (thinned the same way when
+asked) and the ground-control marks.
+
+COLMAP side (``colmap_native``): pycolmap's Ceres bundle adjustment with one
+camera model (the input's, OPENCV, FULL_OPENCV ...) started from the input
+camera (focal, principal point and matching coefficients). Focal length and
+distortion are refined, the principal point is held (COLMAP's default).
+Control is held the way COLMAP allows it (``colmap_control``):
+
+``"constant"``
+    the control targets are constant 3D points at their control coordinates,
+    observed by their marks, which fixes the datum (plan-only targets are held
+    at the height the georeferenced model gives them). Right for (nearly)
+    error-free control: COLMAP has no weighted point control, so a target that
+    is a metre off pulls the block with its marks at full weight.
+``"align"``
+    COLMAP's georeferencing workflow (``model_aligner``): a free bundle
+    adjustment (gauge: two cameras), every target a variable point observed
+    by its marks, then the robust similarity onto the control targets
+    (``pycolmap.estimate_sim3d_robust``; plan-only: targets level), applied to
+    the check targets. Right for metre-level control such as handheld GPS.
+``"auto"`` (default)
+    "constant" when every control σ_XY is at most 0.1 m, else "align".
+
+Check targets are ordinary variable points observed by their marks. Every
+observation has weight 1 (COLMAP has no observation weights).
+
+orthoap side (``orthoap_run``): ``adjust`` with the AP set, the weighted
+control, priors and σ of the block.
+
+Per run: σ0 (px) = sqrt(Σ v² / r) (orthoap: its σ0 in px with the a-priori
+weights), check-point RMS per axis in metres in the local frame (Z null for
+plan check points), ``n_params`` = estimated camera-model parameters
+(COLMAP: focal length(s) + distortion coefficients; orthoap: APs, plus c, x0,
+y0 when refined), ``n_unknowns`` all unknowns, ``wall_s`` the adjustment's
+wall time in this process (COLMAP: building the problem and solving;
+orthoap: ``adjust``; no covariance on either side unless asked).
+
+The JSON (``compare``) comes first; ``render_html`` only formats it.
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .adaptive import camera_points, estimate_correlations, orthogonality_report, with_any_ap_set
+from .adjustment import AdjustOptions, adjust
+from .errors import OptionsError, OrthoapError
+from .results import write_json
+
+__all__ = ["CompareOptions", "colmap_native", "orthoap_run", "compare", "render_html", "write_report", "table_lines"]
+
+log = logging.getLogger("orthoap")
+
+SCHEMA = "orthoap-compare 1"
+
+
+@dataclass(frozen=True)
+class CompareOptions:
+    """What ``compare`` runs and how.
+
+    ap_sets : orthoap AP sets ("none", "ebner12", "grun44", "<set>-adaptive")
+    colmap_models : COLMAP camera models; None: the input model, OPENCV, FULL_OPENCV
+    step_tol, max_iterations : orthoap stopping rule (``AdjustOptions``)
+    refine_interior : orthoap also refines c, x0, y0
+    colmap_max_iterations : Ceres iteration limit
+    colmap_control : "auto", "constant" or "align" (module docstring)
+    threads : Ceres threads
+    covariance : orthoap computes Qxx (adds the estimate correlations; slower, and timed)
+    """
+
+    ap_sets: tuple = ("none", "ebner12", "grun44")
+    colmap_models: tuple | None = None
+    step_tol: float = 1e-4
+    max_iterations: int = 50
+    refine_interior: bool = False
+    colmap_max_iterations: int = 100
+    threads: int = 2
+    covariance: bool = False
+    colmap_control: str = "auto"
+    extra: dict = field(default_factory=dict)
+
+    def check(self) -> None:
+        if self.colmap_control not in ("auto", "constant", "align"):
+            raise OptionsError(f"colmap_control must be auto, constant or align, got {self.colmap_control!r}")
+        if not self.ap_sets and not (self.colmap_models is None or self.colmap_models):
+            raise OptionsError("nothing to compare: no AP set and no COLMAP model")
+        if self.threads < 1 or self.colmap_max_iterations < 1:
+            raise OptionsError("threads and colmap_max_iterations must be ≥ 1")
+
+
+def _rmse(d: np.ndarray, plan: bool) -> dict:
+    if len(d) == 0:
+        return {"x": None, "y": None, "z": None}
+    r = np.sqrt(np.mean(d**2, axis=0))
+    return {"x": float(r[0]), "y": float(r[1]), "z": None if plan else float(r[2])}
+
+
+def _check_rows(ids, d: np.ndarray, plan: bool) -> list:
+    return [
+        {"id": str(i), "dx": float(v[0]), "dy": float(v[1]), "dz": None if plan else float(v[2])}
+        for i, v in zip(ids, d)
+    ]
+
+
+def colmap_native(project, model: str, options: CompareOptions | None = None) -> dict:
+    """One COLMAP bundle adjustment of the project's block with camera ``model`` (module docstring)."""
+    import cv2  # noqa: F401  (before pycolmap)
+    import pycolmap
+
+    from orthoap.adapters.colmap import export_point_ids, init_camera, reconstruction_from_block, source_cameras
+
+    opt = options or CompareOptions()
+    blk = project.block
+    plan = blk.meta.get("check_axes") == "xy"
+    mode = colmap_control_mode(blk, opt.colmap_control)
+    cams = [init_camera(c, model) for c in source_cameras(blk)]
+    rec = reconstruction_from_block(blk, cameras=cams)
+    pid = export_point_ids(blk)
+    if mode == "constant":
+        for i, xyz in zip(blk.control_point, blk.control_xyz):
+            rec.points3D[int(pid[i])].xyz = xyz
+    ba = pycolmap.BundleAdjustmentOptions()
+    ba.refine_focal_length = True
+    ba.refine_extra_params = True
+    ba.refine_principal_point = False
+    ba.print_summary = False
+    ba.ceres.solver_options.max_num_iterations = int(opt.colmap_max_iterations)
+    ba.ceres.solver_options.num_threads = int(opt.threads)
+    cfg = pycolmap.BundleAdjustmentConfig()
+    for iid in rec.reg_image_ids():
+        cfg.add_image(iid)
+    if mode == "constant":
+        for i in blk.control_point:
+            cfg.add_constant_point(int(pid[i]))
+    else:
+        cfg.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    level = pycolmap.logging.minloglevel
+    t0 = time.perf_counter()
+    adjuster = pycolmap.create_default_bundle_adjuster(ba, cfg, rec)
+    summary = adjuster.solve()
+    wall = time.perf_counter() - t0
+    pycolmap.logging.minloglevel = level
+    # residuals of every observation with the final camera and poses
+    sq, n_obs = 0.0, 0
+    for iid in rec.reg_image_ids():
+        im = rec.images[iid]
+        pts = [p for p in im.points2D if p.has_point3D()]
+        if not pts:
+            continue
+        uv = np.array([p.xy for p in pts])
+        X = np.array([rec.points3D[p.point3D_id].xyz for p in pts])
+        pc = X @ im.cam_from_world().rotation.matrix().T + im.cam_from_world().translation
+        proj = np.asarray(rec.cameras[im.camera_id].img_from_cam(pc, check_cheirality=False))
+        sq += float(np.sum((proj - uv) ** 2))
+        n_obs += len(pts)
+    n_intr = 0
+    for cam in rec.cameras.values():
+        n_intr += len(cam.focal_length_idxs()) + len(cam.extra_params_idxs())
+    n_var = rec.num_points3D() - (len(blk.control_point) if mode == "constant" else 0)
+    n_unk = 6 * rec.num_reg_images() + 3 * n_var + n_intr - (7 if mode == "align" else 0)
+    red = 2 * n_obs - n_unk
+    chk_xyz = np.array([rec.points3D[int(pid[i])].xyz for i in blk.check_point]).reshape(-1, 3)
+    align = None
+    if mode == "align":
+        from orthoap.adapters.georef import fit_similarity
+
+        src = np.array([rec.points3D[int(pid[i])].xyz for i in blk.control_point]).reshape(-1, 3)
+        sim, inl = fit_similarity(src, blk.control_xyz, plan, _align_tol(blk))
+        m = sim.matrix()
+        chk_xyz = chk_xyz @ m[:, :3].T + m[:, 3]
+        ctl_res = blk.control_xyz - (src @ m[:, :3].T + m[:, 3])
+        align = {
+            "scale": float(sim.scale),
+            "inliers": [str(n) for n, ok in zip(blk.point_ids[blk.control_point], inl) if ok],
+            "control_rmse_m": _rmse(ctl_res, plan),
+        }
+    chk = chk_xyz - blk.check_xyz
+    return {
+        "name": f"colmap:{model}",
+        "kind": "colmap",
+        "sigma0_px": float(np.sqrt(sq / red)) if red > 0 else None,
+        "check_rmse_m": _rmse(chk, plan),
+        "n_params": int(n_intr),
+        "n_unknowns": int(n_unk),
+        "redundancy": int(red),
+        "wall_s": float(wall),
+        "iterations": None,
+        "success": bool(summary.is_solution_usable()),
+        "message": str(summary.termination_type).split(".")[-1].lower(),
+        "camera": {
+            "model": model,
+            "params": [[float(v) for v in c.params] for c in rec.cameras.values()],
+            "params_info": rec.cameras[next(iter(rec.cameras.keys()))].params_info,
+        },
+        "control": mode,
+        "alignment": align,
+        "check_points": _check_rows(blk.point_ids[blk.check_point], chk, plan),
+    }
+
+
+def _align_tol(blk) -> float:
+    s = blk.control_sigma[:, :2]
+    s = s[np.isfinite(s) & (s > 0)]
+    return max(5.0 * float(np.max(s)), 0.1) if s.size else 1.0
+
+
+def colmap_control_mode(blk, mode: str) -> str:
+    """The control mode of the native runs: "auto" resolves to "constant" for control σ_XY ≤ 0.1 m, else "align"."""
+    if mode != "auto":
+        return mode
+    s = blk.control_sigma[:, :2]
+    s = s[np.isfinite(s)]
+    return "constant" if s.size == 0 or float(np.max(s)) <= 0.1 else "align"
+
+
+def orthoap_run(project, ap: str, options: CompareOptions | None = None) -> dict:
+    """One orthoap adjustment of the project's block with AP set ``ap``."""
+    opt = options or CompareOptions()
+    blk = with_any_ap_set(project.block, ap)
+    plan = blk.meta.get("check_axes") == "xy"
+    res = adjust(
+        blk,
+        AdjustOptions(
+            refine_interior=opt.refine_interior,
+            max_iterations=opt.max_iterations,
+            step_tol=opt.step_tol,
+            covariance=opt.covariance,
+        ),
+    )
+    out = res.block
+    chk = out.X[out.check_point] - out.check_xyz
+    n_params = sum(c.ap.n for c in out.cameras) + (3 * len(out.cameras) if opt.refine_interior else 0)
+    row = {
+        "name": f"orthoap:{ap}",
+        "kind": "orthoap",
+        "sigma0_px": float(res.sigma0) if np.isfinite(res.sigma0) else None,
+        "check_rmse_m": _rmse(chk, plan),
+        "n_params": int(n_params),
+        "n_unknowns": int(res.n_unknowns),
+        "redundancy": int(res.redundancy),
+        "wall_s": float(res.wall_s),
+        "iterations": int(res.iterations),
+        "success": bool(res.success),
+        "message": res.message,
+        "ap_values_px": {c.name: dict(zip(c.ap.names, map(float, c.ap_values))) for c in out.cameras if c.ap.n},
+        "check_points": _check_rows(out.point_ids[out.check_point], chk, plan),
+    }
+    if opt.covariance:
+        row["estimate_correlations"] = estimate_correlations(res)
+    return row
+
+
+def _failed(name: str, kind: str, exc: Exception) -> dict:
+    log.warning("%s failed: %s", name, exc)
+    return {
+        "name": name,
+        "kind": kind,
+        "sigma0_px": None,
+        "check_rmse_m": {"x": None, "y": None, "z": None},
+        "n_params": None,
+        "n_unknowns": None,
+        "wall_s": None,
+        "success": False,
+        "message": f"failed: {exc}",
+        "check_points": [],
+    }
+
+
+def _orthogonality(block, names) -> dict:
+    out = {}
+    for name in names:
+        if name in ("none",) or name.endswith("-adaptive"):
+            continue
+        b = with_any_ap_set(block, name)
+        out[name] = [
+            dict(
+                camera=cam.name, **orthogonality_report(cam.ap, *camera_points(b, j)[:2], cam.c, camera_points(b, j)[2])
+            )
+            for j, cam in enumerate(b.cameras)
+        ]
+    return out
+
+
+def compare(project, options: CompareOptions | None = None) -> dict:
+    """Run every COLMAP model and AP set on the project's block; the JSON-ready result."""
+    opt = options or CompareOptions()
+    opt.check()
+    blk = project.block
+    cm = blk.meta["colmap"]
+    models = opt.colmap_models
+    if models is None:
+        inp = [c["model"] for c in cm["cameras"]]
+        models = tuple(dict.fromkeys(inp + ["OPENCV", "FULL_OPENCV"]))
+    runs = []
+    for model in models:
+        try:
+            runs.append(colmap_native(project, model, opt))
+        except (OrthoapError, RuntimeError, ValueError) as exc:
+            runs.append(_failed(f"colmap:{model}", "colmap", exc))
+        log.info("%s done", runs[-1]["name"])
+    for ap in opt.ap_sets:
+        try:
+            runs.append(orthoap_run(project, ap, opt))
+        except OrthoapError as exc:
+            runs.append(_failed(f"orthoap:{ap}", "orthoap", exc))
+        log.info("%s done", runs[-1]["name"])
+    plan = blk.meta.get("check_axes") == "xy"
+
+    def score(r):
+        c = r["check_rmse_m"]
+        vals = [c["x"], c["y"]] + ([] if plan else [c["z"]])
+        return float(np.sqrt(np.mean(np.square(vals)))) if all(v is not None for v in vals) else np.inf
+
+    scored = [(score(r), r["name"]) for r in runs]
+    best = min(scored)[1] if scored and np.isfinite(min(scored)[0]) else None
+    geo = blk.meta.get("georef", {})
+    return {
+        "schema": SCHEMA,
+        "runs": runs,
+        "best_check_rmse": best,
+        "check_axes": blk.meta.get("check_axes", "xyz"),
+        "block": {
+            "source": blk.meta.get("source"),
+            "n_images": int(blk.n_images),
+            "n_points": int(blk.n_points),
+            "n_observations": int(blk.n_obs),
+            "n_control": int(len(blk.control_point)),
+            "n_check": int(len(blk.check_point)),
+            "check_ids": [str(i) for i in blk.point_ids[blk.check_point]],
+            "control_ids": [str(i) for i in blk.point_ids[blk.control_point]],
+            "thinned": blk.meta.get("thinned"),
+            "distortion": cm["distortion"],
+            "input_cameras": cm["cameras"],
+            "flight_axis": blk.meta.get("flight_axis", "x"),
+            "flight": blk.meta.get("flight"),
+            "image_base_px": blk.meta.get("image_base_px"),
+        },
+        "datum": geo.get("datum"),
+        "colmap_control": colmap_control_mode(blk, opt.colmap_control),
+        "georeferencing": geo,
+        "orthogonality": _orthogonality(blk, opt.ap_sets),
+        "options": {k: v for k, v in asdict(opt).items() if k != "extra"} | opt.extra,
+        "conventions": {
+            "sigma0_px": "sqrt(sum v^2 / redundancy); orthoap with its a-priori weights (tie, mark, control, priors)",
+            "check_rmse_m": "adjusted - known, per axis, local ENU frame, metres; z null for plan check points",
+            "n_params": "estimated camera-model parameters (COLMAP: focal + distortion; orthoap: APs [+ c, x0, y0])",
+            "wall_s": "wall time of the adjustment in this process (COLMAP: problem set-up + Ceres solve)",
+            "colmap_control": (
+                "constant: control targets as constant 3D points observed by their marks; align: free BA then the "
+                "robust similarity onto the control targets (COLMAP's model_aligner); check targets variable points"
+            ),
+        },
+    }
+
+
+def _fmt(v, spec=".3f") -> str:
+    return "—" if v is None else format(v, spec)
+
+
+def table_lines(d: dict) -> list[str]:
+    """The comparison as a plain-text table."""
+    zlabel = "RMS Z m" if d.get("check_axes") != "xy" else "RMS Z (plan)"
+    lines = [
+        f"{'run':28s} {'sigma0 px':>9s} {'RMS X m':>8s} {'RMS Y m':>8s} {zlabel:>12s} {'params':>6s} {'wall s':>7s}"
+    ]
+    for r in d["runs"]:
+        c = r["check_rmse_m"]
+        lines.append(
+            f"{r['name']:28s} {_fmt(r['sigma0_px']):>9s} {_fmt(c['x']):>8s} {_fmt(c['y']):>8s} {_fmt(c['z']):>12s} "
+            f"{_fmt(r['n_params'], 'd'):>6s} {_fmt(r['wall_s'], '.2f'):>7s}"
+            + ("" if r["success"] else f"   ({r['message']})")
+        )
+    return lines
+
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:2em;max-width:70em;color:#222}
+table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:.25em .6em;text-align:right}
+th{background:#eee}td:first-child,th:first-child{text-align:left}.bad{color:#a00}.note{color:#555;font-size:.9em}
+"""
+
+
+def _table(head: list[str], rows: list[list]) -> str:
+    h = "".join(f"<th>{html.escape(str(x))}</th>" for x in head)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(x))}</td>" for x in row) + "</tr>" for row in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def render_html(d: dict) -> str:
+    """A small self-contained HTML page of the comparison (reads only the JSON dict)."""
+    b = d["block"]
+    parts = [f"<!doctype html><meta charset='utf-8'><title>orthoap compare</title><style>{_CSS}</style>"]
+    parts.append("<h1>COLMAP native vs orthogonal APs</h1>")
+    parts.append(
+        f"<p>{b['n_images']} images, {b['n_points']} points, {b['n_observations']} observations; "
+        f"{b['n_control']} control, {b['n_check']} check points ({', '.join(b['check_ids'])}). "
+        f"Distortion of the input camera: <b>{b['distortion']}</b>. Flight axis: image {b['flight_axis']}; "
+        f"image base b = {_fmt(b['image_base_px'], '.1f')} px."
+        + (
+            f" Tie points thinned to {b['thinned']['points_after']} of {b['thinned']['points_before']}."
+            if b["thinned"]
+            else ""
+        )
+        + "</p>"
+    )
+    rows = []
+    for r in d["runs"]:
+        c = r["check_rmse_m"]
+        rows.append(
+            [
+                r["name"],
+                _fmt(r["sigma0_px"]),
+                _fmt(c["x"]),
+                _fmt(c["y"]),
+                _fmt(c["z"]),
+                _fmt(r["n_params"], "d"),
+                _fmt(r["wall_s"], ".2f"),
+                r["message"],
+            ]
+        )
+    parts.append("<h2>Runs</h2>")
+    parts.append(
+        _table(["run", "σ0 px", "check RMS X m", "check RMS Y m", "check RMS Z m", "params", "wall s", "status"], rows)
+    )
+    if d.get("best_check_rmse"):
+        parts.append(f"<p>Best check-point RMS: <b>{html.escape(d['best_check_rmse'])}</b>.</p>")
+    if d.get("datum"):
+        parts.append(f"<p class='note'>Datum: {html.escape(d['datum'])}.</p>")
+    if d.get("colmap_control"):
+        parts.append(f"<p class='note'>COLMAP control mode: {html.escape(d['colmap_control'])}.</p>")
+    parts.append(f"<p class='note'>{html.escape('; '.join(f'{k}: {v}' for k, v in d['conventions'].items()))}</p>")
+    geo = d.get("georeferencing") or {}
+    if geo.get("targets"):
+        parts.append("<h2>Ground control</h2>")
+        s3 = geo["sim3_local_from_model"]
+        parts.append(
+            f"<p>Similarity local_from_model: scale {s3['scale']:.5g}, fitted on {', '.join(s3['fit_targets'])} "
+            f"(inliers {', '.join(s3['inliers'])}). Frame: {html.escape(str(geo['frame']['kind']))}, CRS "
+            f"{html.escape(str(geo['frame']['crs']))}.</p>"
+        )
+        rows = [
+            [
+                t["name"],
+                t["role"],
+                "yes" if t["in_block"] else "no",
+                f"{t['n_marks_used']}/{t['n_marks']}",
+                _fmt(t["sim3_residual_m"]["x"]),
+                _fmt(t["sim3_residual_m"]["y"]),
+                _fmt(t["sim3_residual_m"]["z"]),
+            ]
+            for t in geo["targets"]
+        ]
+        parts.append(_table(["target", "role", "in block", "marks used", "sim3 dX m", "sim3 dY m", "sim3 dZ m"], rows))
+        flagged = [m for m in geo["marks"] if not m["used"]]
+        if flagged:
+            rows = [[m["target"], m["image"], m["line"], _fmt(m["reprojection_px"], ".1f")] for m in flagged]
+            parts.append("<p>Marks left out (beyond the tolerance, or on unregistered images, or single marks):</p>")
+            parts.append(_table(["target", "image", "line", "reprojection px"], rows))
+    if d.get("orthogonality"):
+        parts.append("<h2>Orthogonality of the classical sets on this block</h2>")
+        rows = []
+        for name, cams in d["orthogonality"].items():
+            for c in cams:
+                aa, ae = c["max_ap_ap"], c["max_ap_eo"]
+                rows.append(
+                    [
+                        name,
+                        c["camera"],
+                        f"{aa['value']:.3f} ({aa['a']}-{aa['b']})",
+                        f"{ae['value']:.3f} ({ae['ap']}-{ae['eo']})",
+                    ]
+                )
+        parts.append(_table(["set", "camera", "largest AP-AP", "largest AP-EO"], rows))
+        parts.append(
+            f"<p class='note'>{html.escape(next(iter(d['orthogonality'].values()))[0].get('measure', ''))}</p>"
+        )
+    parts.append("<h2>Check points per run</h2>")
+    for r in d["runs"]:
+        if r["check_points"]:
+            rows = [[p["id"], _fmt(p["dx"]), _fmt(p["dy"]), _fmt(p["dz"])] for p in r["check_points"]]
+            parts.append(f"<h3>{html.escape(r['name'])}</h3>" + _table(["point", "dX m", "dY m", "dZ m"], rows))
+    return "\n".join(parts) + "\n"
+
+
+def write_report(d: dict, folder) -> Path:
+    """Write ``compare.json`` and ``compare.html`` into ``folder`` (each atomically); returns the HTML path."""
+    import os
+    import tempfile
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json(d, str(folder / "compare.json"))
+    target = folder / "compare.html"
+    fd, tmp = tempfile.mkstemp(prefix=".orthoap-", suffix=".html", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(render_html(d))
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return target

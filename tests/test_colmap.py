@@ -1,0 +1,347 @@
+"""COLMAP adapter: round trip, pixel mapping, flight axis, export, undistortion.
+
+``synth_project`` (also used by test_compare.py) builds a pycolmap
+Reconstruction of a simulated drone block with a known AP error injected in
+the pixel observations, writes it to disk with an ODM gcp_list.txt, and
+returns the paths and the truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+import pytest
+
+from orthoap.adapters.colmap import (
+    block_from_reconstruction,
+    fit_colmap_camera,
+    flight_geometry,
+    frame_from_pixels,
+    pixels_from_frame,
+    read_colmap,
+    read_reconstruction,
+    reconstruction_from_block,
+    undistort_images,
+    undistortion_maps,
+    write_reconstruction,
+)
+from orthoap.adapters.gcp import LocalFrame
+from orthoap.ap import ap_set
+from orthoap.camera import Camera
+from orthoap.errors import AdapterError, OptionsError
+from orthoap.rotation import matrix_from_opk
+
+COPR = Path(__file__).resolve().parents[1] / "plugin" / "data" / "copr"
+if not (COPR / "sparse").is_dir():
+    COPR = Path(__file__).resolve().parents[2] / "shared" / "data" / "copr"
+
+
+EBNER_INJECT = {"b3": 0.6, "b8": -0.5, "b11": 0.5, "b9": 0.4}  # px; RMS 1.5 px, largest 4 px (flight along x)
+GRUN_INJECT = {"a14": 0.5, "b41": 0.5, "a33": 0.4, "b23": -0.4, "a22": 0.3}
+
+
+@dataclass
+class Synth:
+    model: Path
+    gcp: Path
+    check: list
+    truth_C: np.ndarray
+    truth_X: np.ndarray
+    frame: LocalFrame
+    injected: dict
+    rec: pycolmap.Reconstruction
+
+
+def synth_project(
+    tmp: Path,
+    along: str = "x",
+    inject_set: str = "ebner12",
+    inject: dict | None = None,
+    strips: int = 5,
+    photos: int = 9,
+    noise_px: float = 0.3,
+    k_radial: float = -0.05,
+    points_per_image: int = 120,
+    seed: int = 0,
+) -> Synth:
+    """A drone block (f 2500 px, 3000 × 2000 px, 80 m above ground, 70 % / 40 % overlap) as a COLMAP model.
+
+    ``along``: the image axis the strips run along ("x" = COLMAP u, "y" = v).
+    The AP error ``inject`` (px, spec sign convention, base = the along-track
+    image base) is added to the ideal coordinates, then COLMAP's SIMPLE_RADIAL
+    distortion k, then noise. The model is in an arbitrary similarity frame;
+    20 targets (10 control, 10 check) on a grid are written as gcp_list.txt in
+    UTM 32N (EPSG:32632) with their marks.
+    """
+    rng = np.random.default_rng(seed)
+    f, w, h, H = 2500.0, 3000, 2000, 80.0
+    fp_along = (w if along == "x" else h) * H / f
+    fp_across = (h if along == "x" else w) * H / f
+    B, A = 0.3 * fp_along, 0.6 * fp_across
+    base_px = 0.3 * (w if along == "x" else h)
+    si, pj = np.meshgrid(np.arange(strips), np.arange(photos), indexing="ij")
+    C = np.column_stack([(pj * B).ravel(), (si * A).ravel(), np.full(si.size, H)]).astype(float)
+    C[:, :2] += rng.normal(0, 0.5, (len(C), 2))
+    C[:, 2] += rng.normal(0, 0.5, len(C))
+    n_img = len(C)
+    kappa = 0.0 if along == "x" else np.pi / 2
+    R = matrix_from_opk(rng.normal(0, 0.02, n_img), rng.normal(0, 0.02, n_img), kappa + rng.normal(0, 0.02, n_img))
+
+    def terrain(x, y):
+        return 3.0 * np.sin(x / 40.0) * np.cos(y / 55.0) + 0.01 * x
+
+    lo = C[:, :2].min(axis=0) - [fp_along / 2, fp_across / 2]
+    hi = C[:, :2].max(axis=0) + [fp_along / 2, fp_across / 2]
+    n_pts = int(points_per_image * np.prod(hi - lo) / (fp_along * fp_across))
+    xy = rng.uniform(lo, hi, (n_pts, 2))
+    X = np.column_stack([xy, terrain(xy[:, 0], xy[:, 1])])
+    c_lo, c_hi = C[:, :2].min(axis=0), C[:, :2].max(axis=0)
+    gx, gy = np.meshgrid(np.linspace(c_lo[0], c_hi[0], 5), np.linspace(c_lo[1], c_hi[1], 4))
+    G = np.column_stack([gx.ravel(), gy.ravel(), terrain(gx.ravel(), gy.ravel())])
+    inj = ap_set(inject_set, base_px)
+    vals = np.zeros(inj.n)
+    if inject is None:
+        inject = GRUN_INJECT if inject_set == "grun44" else EBNER_INJECT
+    vals[inj.index(list(inject))] = list(inject.values())
+    true_cam = Camera("c", f, 0.0, 0.0, float(w), float(h), inj, vals, "px")
+    cam = pycolmap.Camera(model="SIMPLE_RADIAL", width=w, height=h, params=[f, w / 2, h / 2, k_radial], camera_id=1)
+
+    def observe(P):
+        p = np.einsum("nji,mnj->mni", R, P[:, None, :] - C[None])  # (m, n, 3)
+        ideal = -f * p[..., :2] / p[..., 2:3]
+        m, n = np.nonzero((p[..., 2] < 0) & (np.abs(ideal[..., 0]) < w / 2 - 5) & (np.abs(ideal[..., 1]) < h / 2 - 5))
+        meas = true_cam.measured_from_ideal(ideal[m, n])
+        uv = pixels_from_frame(cam, meas, "remove") + rng.normal(0, noise_px, (len(m), 2))
+        return m, n, uv
+
+    pm, pi, puv = observe(X)
+    keep = np.bincount(pm, minlength=len(X)) >= 2
+    sel = keep[pm]
+    pm, pi, puv = pm[sel], pi[sel], puv[sel]
+    gm, gi, guv = observe(G)
+    # the model frame: an arbitrary similarity of the truth, with COLMAP-like small pose errors
+    s_m = 0.37
+    r_m = matrix_from_opk(0.3, -0.2, 1.1)
+    t_m = np.array([5.0, -3.0, 2.0])
+
+    def to_model(P):
+        return s_m * P @ r_m.T + t_m
+
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(cam)
+    order = np.lexsort((pm, pi))
+    pm, pi, puv = pm[order], pi[order], puv[order]
+    Cm = to_model(C + rng.normal(0, 0.02, C.shape))
+    Rm = r_m @ R
+    idx_in_img = np.zeros(len(pm), np.int64)
+    for j in range(n_img):
+        rows = np.flatnonzero(pi == j)
+        idx_in_img[rows] = np.arange(rows.size)
+        rcw = np.diag([1.0, -1.0, -1.0]) @ Rm[j].T
+        im = pycolmap.Image(name=f"IMG_{j:04d}.jpg", keypoints=puv[rows], camera_id=1, image_id=j + 1)
+        rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(pycolmap.Rotation3d(rcw), -rcw @ Cm[j]))
+    Xm = to_model(X + rng.normal(0, 0.02, X.shape))
+    for i in np.flatnonzero(keep):
+        rows = np.flatnonzero(pm == i)
+        track = pycolmap.Track([pycolmap.TrackElement(int(pi[r]) + 1, int(idx_in_img[r])) for r in rows])
+        rec.add_point3D(Xm[i], track, np.array([128, 128, 128], np.uint8))
+    model = tmp / f"model_{along}"
+    write_reconstruction(rec, model)
+    from pyproj import CRS
+
+    frame = LocalFrame.at(CRS.from_epsg(32632), np.array([500000.0, 5200000.0, 400.0]))
+    Gc = frame.to_crs(G)
+    names = [f"gcp{k:02d}" for k in range(len(G))]
+    lines = ["EPSG:32632"]
+    for m, n, uv in zip(gm, gi, guv):
+        e, nn, z = Gc[m]
+        lines.append(f"{e:.4f}\t{nn:.4f}\t{z:.4f}\t{uv[0]:.3f}\t{uv[1]:.3f}\tIMG_{n:04d}.jpg\t{names[m]}")
+    gcp = tmp / f"gcp_{along}.txt"
+    gcp.write_text("\n".join(lines) + "\n")
+    check = names[1::2]
+    return Synth(model, gcp, check, C, X, frame, dict(inject), rec)
+
+
+# ---------------------------------------------------------------- tests
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    return synth_project(tmp_path_factory.mktemp("synth"), along="x")
+
+
+def _model_arrays(rec):
+    imgs = {}
+    for iid in rec.reg_image_ids():
+        im = rec.images[iid]
+        imgs[iid] = (
+            im.name,
+            np.array([p.xy for p in im.points2D]),
+            [p.point3D_id for p in im.points2D],
+            im.cam_from_world().matrix(),
+        )
+    pts = {
+        int(p): (rec.points3D[p].xyz, sorted((e.image_id, e.point2D_idx) for e in rec.points3D[p].track.elements))
+        for p in rec.point3D_ids()
+    }
+    return imgs, pts
+
+
+def _assert_same(a, b, tol=1e-9):
+    ia, pa = _model_arrays(a)
+    ib, pb = _model_arrays(b)
+    assert ia.keys() == ib.keys() and pa.keys() == pb.keys()
+    for k in ia:
+        assert ia[k][0] == ib[k][0]
+        assert ia[k][2] == ib[k][2]
+        assert np.max(np.abs(ia[k][1] - ib[k][1]), initial=0) < tol
+        assert np.max(np.abs(ia[k][3] - ib[k][3])) < tol
+    for k in pa:
+        assert np.max(np.abs(pa[k][0] - pb[k][0])) < tol
+        assert pa[k][1] == pb[k][1]
+
+
+@pytest.mark.parametrize("distortion", ["remove", "replace"])
+def test_round_trip_synthetic(synth, tmp_path, distortion):
+    block = read_colmap(synth.model, distortion=distortion)
+    assert block.n_images == synth.rec.num_reg_images()
+    assert block.n_points == synth.rec.num_points3D()
+    assert block.n_obs == sum(len(synth.rec.points3D[p].track.elements) for p in synth.rec.point3D_ids())
+    out = write_reconstruction(reconstruction_from_block(block), tmp_path / "rt")
+    _assert_same(read_reconstruction(synth.model), read_reconstruction(out))
+
+
+def test_round_trip_real_copr(tmp_path):
+    src = read_reconstruction(COPR / "sparse")
+    block = block_from_reconstruction(src)
+    assert (block.n_images, block.n_points, block.n_obs) == (38, 61140, 296969)
+    back = reconstruction_from_block(block)
+    _assert_same(src, back)
+
+
+def test_text_model_reads(synth, tmp_path):
+    write_reconstruction(synth.rec, tmp_path / "txt", text=True)
+    assert (tmp_path / "txt" / "images.txt").is_file()
+    b = read_colmap(tmp_path / "txt")
+    assert b.n_obs == read_colmap(synth.model).n_obs
+
+
+def test_pixel_convention():
+    cam = pycolmap.Camera(model="PINHOLE", width=100, height=80, params=[200.0, 100.0, 50.0, 40.0], camera_id=1)
+    uv = np.array([[60.0, 30.0], [50.0, 40.0]])
+    for mode in ("remove", "replace"):
+        xy = frame_from_pixels(cam, uv, mode)
+        np.testing.assert_allclose(xy, [[10.0, 10.0 * (2.0 if mode == "remove" else 2.0)], [0.0, 0.0]], atol=1e-12)
+        np.testing.assert_allclose(pixels_from_frame(cam, xy, mode), uv, atol=1e-12)
+    with pytest.raises(OptionsError):
+        frame_from_pixels(cam, uv, "nope")
+
+
+def test_pose_convention(synth):
+    """A nadir camera with x = east has R ≈ identity and C = the projection centre."""
+    b = read_colmap(synth.model)
+    # the model frame is a similarity of the truth: compare relative geometry
+    d_model = np.linalg.norm(b.C[1] - b.C[0])
+    d_true = np.linalg.norm(synth.truth_C[1] - synth.truth_C[0])
+    assert abs(d_model / d_true - 0.37) < 0.01
+    # every point lies in front of every camera that sees it (p_z < 0 in the orthoap frame)
+    p = np.einsum("kji,kj->ki", b.R[b.obs_image], b.X[b.obs_point] - b.C[b.obs_image])
+    assert np.all(p[:, 2] < 0)
+
+
+@pytest.mark.parametrize("along", ["x", "y"])
+def test_flight_axis_and_base(tmp_path, along):
+    s = synth_project(tmp_path, along=along, strips=3, photos=5, points_per_image=40)
+    b = read_colmap(s.model)
+    g = flight_geometry(b)
+    assert g["axis"] == along == b.meta["flight_axis"]
+    expect = 0.3 * (3000 if along == "x" else 2000)
+    assert abs(g["base_px"] / expect - 1) < 0.1
+    assert b.cameras[0].ap.base == pytest.approx(g["base_px"])
+    assert read_colmap(s.model, base=321.0).cameras[0].ap.base == 321.0
+
+
+def test_bad_model_folder(tmp_path):
+    with pytest.raises(AdapterError, match="not a COLMAP model"):
+        read_reconstruction(tmp_path)
+    with pytest.raises(AdapterError, match="not a folder"):
+        read_reconstruction(tmp_path / "missing")
+
+
+def test_write_refuses_input(synth):
+    with pytest.raises(OptionsError, match="input model"):
+        write_reconstruction(synth.rec, synth.model, protect=[synth.model])
+
+
+def _with_aps(block, values):
+    ap = ap_set("ebner12", block.cameras[0].ap.base)
+    cam = block.cameras[0].with_ap(ap, values)
+    return block.replace(cameras=[cam])
+
+
+def test_pinhole_export_removes_distortion(synth, tmp_path):
+    """The PINHOLE export's keypoints are the raw ones with COLMAP's k and the APs taken out."""
+    b = read_colmap(synth.model)
+    vals = np.zeros(12)
+    vals[[2, 7]] = [2.0, -1.5]
+    b = _with_aps(b, vals)
+    rec = reconstruction_from_block(b, cameras="pinhole")
+    cam = rec.cameras[1]
+    assert cam.model.name == "PINHOLE"
+    im = rec.images[1]
+    kp = np.array([p.xy for p in im.points2D])
+    raw = np.asarray(b.meta["colmap"]["keypoints"][0])
+    ideal = b.cameras[0].ideal_from_measured(
+        frame_from_pixels(read_reconstruction(synth.model).cameras[1], raw, "remove")
+    )
+    np.testing.assert_allclose(kp[:, 0] - cam.params[2], ideal[:, 0], atol=1e-9)
+    np.testing.assert_allclose(cam.params[3] - kp[:, 1], ideal[:, 1], atol=1e-9)
+    out = write_reconstruction(rec, tmp_path / "pin")
+    assert read_reconstruction(out).num_points3D() == b.n_points
+
+
+def test_fit_opencv_to_radial_field(synth):
+    """With no APs the total distortion is COLMAP's SIMPLE_RADIAL: OPENCV fits it almost exactly."""
+    b = read_colmap(synth.model)
+    cam, rms = fit_colmap_camera(b, 0, "OPENCV")
+    assert rms < 0.01
+    assert cam.params[4] == pytest.approx(-0.05, abs=2e-3)
+    vals = np.zeros(12)
+    vals[2] = 3.0  # b3: not a radial / tangential field
+    _, rms_ap = fit_colmap_camera(_with_aps(b, vals), 0, "OPENCV")
+    _, rms_full = fit_colmap_camera(_with_aps(b, vals), 0, "FULL_OPENCV")
+    assert rms_ap > 0.1 and rms_full <= rms_ap + 1e-6
+
+
+def test_undistorted_images(tmp_path):
+    """cv2.remap with the maps moves a raw pixel to its PINHOLE position."""
+    cam = pycolmap.Camera(model="SIMPLE_RADIAL", width=64, height=48, params=[60.0, 32.0, 24.0, -0.2], camera_id=1)
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(cam)
+    kp = np.array([[10.0, 10.0], [50.0, 30.0]])
+    rec.add_image_with_trivial_frame(
+        pycolmap.Image(name="a.png", keypoints=kp, camera_id=1, image_id=1), pycolmap.Rigid3d()
+    )
+    b = block_from_reconstruction(rec, base=20.0)
+    mu, mv = undistortion_maps(b, 0)
+    assert mu.shape == (48, 64)
+    # the PINHOLE pixel of raw keypoint (10, 10): its map entry points back to (10, 10)
+    n = cam.cam_from_img(kp)
+    pin = np.column_stack([60.0 * n[:, 0] + 32.0, 60.0 * n[:, 1] + 24.0])
+    u0, v0 = np.round(pin[0]).astype(int)
+    assert abs(mu[v0, u0] - 10.0) < 1.5 and abs(mv[v0, u0] - 10.0) < 1.5
+    src = tmp_path / "in"
+    src.mkdir()
+    img = np.zeros((48, 64, 3), np.uint8)
+    img[8:13, 8:13] = 255
+    cv2.imwrite(str(src / "a.png"), img)
+    names = undistort_images(b, src, tmp_path / "out")
+    assert names == ["a.png"]
+    out = cv2.imread(str(tmp_path / "out" / "a.png"))
+    assert out.shape == img.shape and out[v0, u0].max() > 100
+    with pytest.raises(OptionsError):
+        undistort_images(b, src, src)
