@@ -29,6 +29,21 @@ With weights W and columns A (AP) and E (EO), stacked x then y per point:
     P = (EᵀWE)⁻¹ EᵀWA,  A₁ = A - EP,  S = A₁ᵀWA₁,  T = S^-1/2 diag(‖A_k‖_W)
     g_k = Σ_l T_lk f_l - Σ_e (PT)_ek e_e
 
+Design orthogonality does not make the *estimates* uncorrelated: tie points
+are unknowns too, and eliminating them couples the APs again (on the test
+blocks the largest AP-AP estimate correlation went up, not down). For that
+there is a second recombination, ``decorrelated_ap_set`` ("<set>-decorrelated"):
+the classical functions recombined by the Löwdin transform of the block's
+reduced normal matrix of the APs (exterior orientation and points
+eliminated, control and priors included, at the block's current state), so
+that the AP estimates are mutually uncorrelated at that state:
+
+    N_bb = S_bb - S_be S_ee⁺ S_eb   (S: normal matrix with the points eliminated)
+    T = D^-1/2 (D^-1/2 N_bb D^-1/2)^-1/2 diag(s),  D = diag(N_bb)
+
+with s restoring each function's weighted RMS over the image points. Same
+span as the classical set, no orientation parts added.
+
 ``orthogonality_report`` gives how far a set is from orthogonal on the
 points: the largest |cosine| between two AP columns and between an AP column
 and an orientation column (the "design correlation"), and, per AP, the
@@ -52,11 +67,14 @@ __all__ = [
     "orthogonality_report",
     "camera_points",
     "with_adaptive_ap_set",
+    "decorrelated_ap_set",
+    "with_decorrelated_ap_set",
     "with_any_ap_set",
     "estimate_correlations",
 ]
 
 ADAPTIVE_SUFFIX = "-adaptive"
+DECORRELATED_SUFFIX = "-decorrelated"
 EO_NAMES = ("Xs", "Ys", "Zs", "phi", "omega", "kappa")
 
 
@@ -204,8 +222,96 @@ def with_adaptive_ap_set(block: Block, name: str, base: float | None = None) -> 
     return block.replace(cameras=cams)
 
 
+def _reduced_ap_normal(block: Block) -> tuple[np.ndarray, object]:
+    """Reduced normal matrix of all AP unknowns (EO and points eliminated), and the layout."""
+    import scipy.sparse as sp
+
+    from .adjustment import AdjustOptions, linearise
+
+    lin = linearise(block, AdjustOptions(refine_interior=False))
+    lay = lin.layout
+    Jc, Jp = lin.Jc, lin.Jp
+    m = block.n_points
+    sigma_ref = lin.sigma_ref
+    vc = (Jp.T @ Jp).tocoo()
+    V = np.zeros((m, 3, 3))
+    np.add.at(V, (vc.row // 3, vc.row % 3, vc.col % 3), vc.data)
+    if block.control_point.size:
+        s = block.control_sigma
+        w2 = np.where(np.isfinite(s) & (s > 0), (sigma_ref / np.where(s > 0, s, 1.0)) ** 2, 0.0)
+        V[block.control_point[:, None], [0, 1, 2], [0, 1, 2]] += w2
+    fixed = ~lay.free_point
+    V[:, [0, 1, 2], [0, 1, 2]] += fixed
+    Vi = np.linalg.inv(V)
+    Vi_sp = sp.bsr_matrix((Vi, np.arange(m), np.arange(m + 1)), shape=(3 * m, 3 * m)).tocsr()
+    W = (Jc.T @ Jp).tocsr()
+    S = np.asarray((Jc.T @ Jc).toarray()) - np.asarray((W @ Vi_sp @ W.T).toarray())
+    if block.prior_image.size and lay.eo_offset >= 0:
+        s = block.prior_sigma
+        w2 = np.where(np.isfinite(s) & (s > 0), (sigma_ref / np.where(s > 0, s, 1.0)) ** 2, 0.0)
+        idx = (lay.eo_offset + 6 * block.prior_image[:, None] + np.arange(3)).ravel()
+        S[idx, idx] += w2.ravel()
+    ap = np.array([k for k, n in enumerate(lay.names) if k >= 6 * block.n_images or lay.eo_offset < 0])
+    eo = np.setdiff1d(np.arange(lay.n), ap)
+    N = S[np.ix_(ap, ap)]
+    if eo.size:
+        N = N - S[np.ix_(ap, eo)] @ np.linalg.pinv(S[np.ix_(eo, eo)], hermitian=True) @ S[np.ix_(eo, ap)]
+    return N, (lay, ap)
+
+
+def decorrelated_ap_set(block: Block, name: str, base: float | None = None) -> Block:
+    """The block with every camera given "<name>-decorrelated": AP estimates uncorrelated at the current state.
+
+    See the module docstring; ``name`` is "ebner12" or "grun44" (with or without the suffix).
+    """
+    from .block import with_ap_set
+
+    classical = name[: -len(DECORRELATED_SUFFIX)] if name.endswith(DECORRELATED_SUFFIX) else name
+    if classical not in AP_SET_NAMES or classical == "none":
+        raise OptionsError(f"no decorrelated version of AP set {name!r}; choose ebner12 or grun44")
+    blk = with_ap_set(block, classical, base)
+    N, (lay, ap_cols) = _reduced_ap_normal(blk)
+    pos = {int(c): k for k, c in enumerate(ap_cols)}
+    cams = []
+    for j, cam in enumerate(blk.cameras):
+        sl = lay.ap_slice(j, cam.ap.n)
+        if sl is None:
+            cams.append(cam)
+            continue
+        idx = [pos[c] for c in range(sl.start, sl.stop)]
+        Nj = N[np.ix_(idx, idx)]
+        d = np.sqrt(np.diag(Nj))
+        if not np.all(d > 0):
+            raise OptionsError(f"AP set {classical}: some parameters of {cam.name} have no observation")
+        lam, Vec = np.linalg.eigh(Nj / np.outer(d, d))
+        if lam[0] <= 1e-10 * lam[-1]:
+            raise OptionsError(f"AP set {classical}: the block cannot determine all its parameters (singular)")
+        T = (Vec / np.sqrt(lam)) @ Vec.T / d[:, None]
+        x, y, w = camera_points(blk, j)
+        ww = _weights(x, w)
+        A = _stack(cam.ap, x, y)
+        A2 = A @ T
+        s = np.sqrt(np.sum(ww[:, None] * A * A, axis=0) / np.sum(ww[:, None] * A2 * A2, axis=0))
+        T = T * s[None, :]
+        ap = cam.ap
+        new = APSet(
+            classical + DECORRELATED_SUFFIX,
+            ap.base,
+            list(ap.names),
+            np.tensordot(T.T, ap.cx, axes=1),
+            np.tensordot(T.T, ap.cy, axes=1),
+        )
+        cams.append(cam.with_ap(new))
+    return blk.replace(cameras=cams)
+
+
+with_decorrelated_ap_set = decorrelated_ap_set
+
+
 def with_any_ap_set(block: Block, name: str, base: float | None = None) -> Block:
-    """``with_ap_set`` for the classical names, ``with_adaptive_ap_set`` for "<set>-adaptive"."""
+    """``with_ap_set`` for the classical names, "<set>-adaptive" (spec §4) and "<set>-decorrelated"."""
+    if name.endswith(DECORRELATED_SUFFIX):
+        return decorrelated_ap_set(block, name, base)
     _, adaptive = _split(name)
     if adaptive:
         return with_adaptive_ap_set(block, name, base)

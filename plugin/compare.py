@@ -68,7 +68,7 @@ SCHEMA = "orthoap-compare 1"
 class CompareOptions:
     """What ``compare`` runs and how.
 
-    ap_sets : orthoap AP sets ("none", "ebner12", "grun44", "<set>-adaptive")
+    ap_sets : orthoap AP sets ("none", "ebner12", "grun44", "<set>-adaptive", "<set>-decorrelated")
     colmap_models : COLMAP camera models; None: the input model, OPENCV, FULL_OPENCV
     step_tol, max_iterations : orthoap stopping rule (``AdjustOptions``)
     refine_interior : orthoap also refines c, x0, y0
@@ -279,7 +279,7 @@ def _failed(name: str, kind: str, exc: Exception) -> dict:
 def _orthogonality(block, names) -> dict:
     out = {}
     for name in names:
-        if name in ("none",) or name.endswith("-adaptive"):
+        if name == "none" or name.endswith(("-adaptive", "-decorrelated")):
             continue
         b = with_any_ap_set(block, name)
         out[name] = [

@@ -25,8 +25,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_input_arguments(p)
     d = CompareOptions()
     c = p.add_argument_group("comparison")
-    c.add_argument("--ap-sets", default=",".join(d.ap_sets), help="orthoap AP sets (none, ebner12, grun44, *-adaptive)")
-    c.add_argument("--adaptive", action="store_true", help="add ebner12-adaptive and grun44-adaptive")
+    c.add_argument(
+        "--ap-sets",
+        default=",".join(d.ap_sets),
+        help="orthoap AP sets (none, ebner12, grun44, *-adaptive, *-decorrelated)",
+    )
+    c.add_argument("--adaptive", action="store_true", help="add ebner12-adaptive and grun44-adaptive (spec §4)")
+    c.add_argument("--decorrelated", action="store_true", help="add ebner12-decorrelated and grun44-decorrelated")
     c.add_argument(
         "--colmap-models", default=None, help="COLMAP camera models (default: the input's, OPENCV, FULL_OPENCV)"
     )
@@ -50,6 +55,8 @@ def options_from_args(a: argparse.Namespace) -> CompareOptions:
     aps = _names(a.ap_sets)
     if a.adaptive:
         aps = tuple(dict.fromkeys(aps + ("ebner12-adaptive", "grun44-adaptive")))
+    if a.decorrelated:
+        aps = tuple(dict.fromkeys(aps + ("ebner12-decorrelated", "grun44-decorrelated")))
     models = _names(a.colmap_models) if a.colmap_models is not None else None
     if a.step_tol <= 0:
         raise OptionsError("--step-tol must be positive")
