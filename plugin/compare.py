@@ -425,7 +425,7 @@ def render_html(d: dict) -> str:
                 _fmt(c["z"]),
                 _fmt(r["n_params"], "d"),
                 _fmt(r["wall_s"], ".2f"),
-                r["message"],
+                "converged" if r["success"] else r["message"],
             ]
         )
     parts.append("<h2>Runs</h2>")
@@ -433,7 +433,10 @@ def render_html(d: dict) -> str:
         _table(["run", "σ0 px", "check RMS X m", "check RMS Y m", "check RMS Z m", "params", "wall s", "status"], rows)
     )
     if d.get("best_check_rmse"):
-        parts.append(f"<p>Best check-point RMS: <b>{html.escape(d['best_check_rmse'])}</b>.</p>")
+        parts.append(
+            f"<p>Lowest check-point RMS: <b>{html.escape(d['best_check_rmse'])}</b> (differences far below the "
+            "accuracy of the check coordinates themselves are not significant).</p>"
+        )
     if d.get("datum"):
         parts.append(f"<p class='note'>Datum: {html.escape(d['datum'])}.</p>")
     if d.get("colmap_control"):
