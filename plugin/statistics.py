@@ -172,6 +172,8 @@ def check_differences(res: AdjustmentResult) -> dict:
     """Adjusted − known coordinates of the check points; RMS per axis (ground units)."""
     blk = res.block
     d = blk.X[blk.check_point] - blk.check_xyz
+    if blk.meta.get("check_axes") == "xy":  # plan check points: their Z was never measured
+        d[:, 2] = np.nan
     n = len(d)
     rmse = np.sqrt(np.mean(d**2, axis=0)) if n else np.full(3, np.nan)
     return {

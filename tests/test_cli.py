@@ -29,5 +29,6 @@ def test_bad_input_exit_code_2(tmp_path, capsys):
 
 
 def test_demo_runs(capsys):
-    assert main(["demo", "--simulated"]) == 0 or main(["demo"]) == 0
-    assert "sigma0" in capsys.readouterr().out
+    assert main(["demo", "--simulated"]) == 0
+    out = capsys.readouterr().out
+    assert "sigma0" in out and "ebner12 --select" in out

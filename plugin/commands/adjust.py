@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import logging
 
+from orthoap.adapters.georef import json_extra
+from orthoap.adaptive import with_any_ap_set
 from orthoap.adjustment import AdjustOptions
 from orthoap.analysis import AnalysisOptions, analyse, qa_check
-from orthoap.block import with_ap_set
 from orthoap.errors import OptionsError
 from orthoap.report_html import write_report
 from orthoap.results import write_json
@@ -22,7 +23,7 @@ log = logging.getLogger("orthoap")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_input_arguments(p)
-    p.add_argument("--ap", default="none", help="AP set: none, ebner12, grun44")
+    p.add_argument("--ap", default="none", help="AP set: none, ebner12, grun44, <set>-adaptive, <set>-decorrelated")
     p.add_argument("--base", type=float, default=None, help="image base b in image units (default: the camera's)")
     p.add_argument("--interior", action="store_true", help="also refine c, x0, y0 per camera")
     p.add_argument("--max-iterations", type=int, default=AdjustOptions().max_iterations)
@@ -55,7 +56,8 @@ def summary_lines(d: dict) -> list[str]:
     r = d["check"]["rmse"]
     if d["check"]["n"]:
         n = d["check"]["n"]
-        lines.append(f"check points ({n}): RMSE X {r['x']:.4f}  Y {r['y']:.4f}  Z {r['z']:.4f} {u['ground']}")
+        z = "-" if r["z"] is None else f"{r['z']:.4f}"
+        lines.append(f"check points ({n}): RMSE X {r['x']:.4f}  Y {r['y']:.4f}  Z {z} {u['ground']}")
     if d["ap"]:
         sig = [a["name"] for a in d["ap"] if a["significant"]]
         alpha = d.get("thresholds", {}).get("alpha", 0.05)
@@ -98,8 +100,9 @@ def options_from_args(a: argparse.Namespace) -> AnalysisOptions:
 def run(a: argparse.Namespace) -> int:
     if a.ts_k < 1:
         raise OptionsError("--ts-k must be at least 1")
-    block = with_ap_set(load_input(a), a.ap, a.base)
-    d, _ = analyse(block, options_from_args(a))
+    block = with_any_ap_set(load_input(a), a.ap, a.base)
+    d, res = analyse(block, options_from_args(a))
+    d.update(json_extra(res))
     d["input"] = str(a.input)
     fails = qa_check(d, a.max_ts, a.max_sigma0, a.max_check_rmse)
     if a.json:

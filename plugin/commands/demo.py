@@ -19,10 +19,9 @@ import argparse
 import logging
 from pathlib import Path
 
-from orthoap.adjustment import adjust
+from orthoap.analysis import AnalysisOptions, analyse
 from orthoap.block import with_ap_set
 from orthoap.errors import AdapterError
-from orthoap.results import result_to_dict
 from orthoap.simulate import SimulationSpec, simulate_block
 
 NAME = "demo"
@@ -81,24 +80,22 @@ def run_real(a: argparse.Namespace) -> int:
 
 
 def run_simulated(a: argparse.Namespace) -> int:
-    spec = SimulationSpec(grid="5", noise_um=3.0, inject={"b3": 20.0, "b8": 20.0, "b11": 20.0}, seed=a.seed)
+    spec = SimulationSpec(grid="dense", noise_um=3.0, inject={"b3": 20.0, "b8": 20.0, "b11": 20.0}, seed=a.seed)
     sim = simulate_block(spec)
     print(
         f"simulated block: {sim.block.n_images} photos, {sim.block.n_obs} image points, "
         f"{len(sim.block.check_point)} check points; injected b3 = b8 = b11 = 20 µm, noise 3 µm"
     )
-    rows = []
-    for name in ("none", "ebner12"):
-        d = result_to_dict(adjust(with_ap_set(sim.block, name)))
+    runs = [("none", "none", False), ("ebner12", "ebner12", False), ("ebner12 --select", "ebner12", True)]
+    print(f"{'AP set':18s} {'sigma0 µm':>10s} {'RMSE X m':>9s} {'RMSE Y m':>9s} {'RMSE Z m':>9s} {'TS':>6s}  APs kept")
+    for label, name, select in runs:
+        d, _ = analyse(with_ap_set(sim.block, name), AnalysisOptions(select=select))
         r = d["check"]["rmse"]
-        rows.append((name, d["sigma0_um"], r["x"], r["y"], r["z"], d["ts"]["all"], d["ap"]))
-    print(f"{'AP set':10s} {'sigma0 µm':>10s} {'RMSE X m':>9s} {'RMSE Y m':>9s} {'RMSE Z m':>9s} {'TS':>6s}")
-    for name, s0, x, y, z, ts, _ in rows:
-        print(f"{name:10s} {s0:10.2f} {x:9.3f} {y:9.3f} {z:9.3f} {ts:6.2f}")
-    print(
-        "Ebner APs (µm): "
-        + ", ".join(f"{a['name']} {a['value'] * 1000:+.1f}±{a['sigma'] * 1000:.1f}" for a in rows[1][6])
-    )
+        kept = ", ".join(f"{x['name']} {x['value'] * 1000:+.1f}±{x['sigma'] * 1000:.1f}" for x in d["ap"] if select)
+        print(
+            f"{label:18s} {d['sigma0_um']:10.2f} {r['x']:9.3f} {r['y']:9.3f} {r['z']:9.3f} {d['ts']['all']:6.2f}  "
+            + (kept or ("all 12" if name != "none" else "-"))
+        )
     return 0
 
 
