@@ -278,6 +278,9 @@ def block_from_reconstruction(
                 "point2D_idx": o2,
                 "keypoints": keypoints,
                 "point_rgb": rgb,
+                # kept aligned with the block's points / observations by Block.select
+                "per_point": ["point3D_id", "point_rgb"],
+                "per_obs": ["point2D_idx"],
             },
         },
     )

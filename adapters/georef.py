@@ -239,25 +239,11 @@ def thin_points(block: Block, max_points: int) -> Block:
     elif len(keep) > max_points:
         keep = keep[np.argsort(-rays[keep], kind="stable")][:max_points]
     keep = np.sort(keep)
-    new_index = np.full(block.n_points, -1, np.int64)
-    new_index[keep] = np.arange(len(keep))
-    obs = new_index[block.obs_point] >= 0
-    meta = dict(block.meta)
-    cm = dict(meta["colmap"])
-    cm["point3D_id"] = np.asarray(cm["point3D_id"])[keep]
-    cm["point2D_idx"] = np.asarray(cm["point2D_idx"])[obs]
-    cm["point_rgb"] = np.asarray(cm["point_rgb"])[keep]
-    meta["colmap"] = cm
-    meta["thinned"] = {"max_points": int(max_points), "points_before": int(block.n_points), "points_after": len(keep)}
-    return block.replace(
-        point_ids=block.point_ids[keep],
-        X=block.X[keep],
-        obs_image=block.obs_image[obs],
-        obs_point=new_index[block.obs_point[obs]],
-        obs_xy=block.obs_xy[obs],
-        obs_sigma=block.obs_sigma[obs],
-        meta=meta,
-    )
+    mask = np.zeros(block.n_points, bool)
+    mask[keep] = True
+    out = block.select(points=mask)
+    thinned = {"max_points": int(max_points), "points_before": int(block.n_points), "points_after": len(keep)}
+    return out.replace(meta=dict(out.meta, thinned=thinned))
 
 
 def georeference(
@@ -320,6 +306,8 @@ def georeference(
     cm = dict(meta["colmap"])
     cm["point3D_id"] = np.concatenate([cm["point3D_id"], np.full(tgt_idx.size, -1, np.int64)])
     cm["point2D_idx"] = np.concatenate([cm["point2D_idx"], np.full(rows.size, -1, np.int64)])
+    rgb = np.asarray(cm.get("point_rgb", np.zeros((0, 3))), np.uint8).reshape(-1, 3)
+    cm["point_rgb"] = np.vstack([rgb, np.full((len(cm["point3D_id"]) - len(rgb), 3), 255, np.uint8)])
     meta["colmap"] = cm
     ctl = tgt_idx[~is_check[tgt_idx]]
     chk = tgt_idx[is_check[tgt_idx]]

@@ -169,6 +169,45 @@ class Block:
     def replace(self, **changes) -> Block:
         return replace(self, **changes)
 
+    def select(self, points: np.ndarray | None = None, observations: np.ndarray | None = None) -> Block:
+        """The block with only the given points and observations (boolean masks).
+
+        Observations of dropped points go too, and so do their control and check
+        entries. Adapter sections of ``meta`` that list their per-point and
+        per-observation arrays (``meta[section]["per_point"]``, ``["per_obs"]``:
+        lists of keys) are cut the same way, so they stay aligned with the block.
+        """
+        keep_p = np.ones(self.n_points, bool) if points is None else np.asarray(points, bool)
+        keep_o = np.ones(self.n_obs, bool) if observations is None else np.asarray(observations, bool).copy()
+        if keep_p.shape != (self.n_points,) or keep_o.shape != (self.n_obs,):
+            raise BlockError("select() takes boolean masks over the points and the observations")
+        keep_o &= keep_p[self.obs_point]
+        new_index = np.cumsum(keep_p) - 1
+        ctl = keep_p[self.control_point]
+        chk = keep_p[self.check_point]
+        meta = dict(self.meta)
+        for key, section in self.meta.items():
+            if isinstance(section, dict) and ("per_point" in section or "per_obs" in section):
+                section = dict(section)
+                for names, mask in ((section.get("per_point", ()), keep_p), (section.get("per_obs", ()), keep_o)):
+                    for name in names:
+                        section[name] = np.asarray(section[name])[mask]
+                meta[key] = section
+        return self.replace(
+            point_ids=self.point_ids[keep_p],
+            X=self.X[keep_p],
+            obs_image=self.obs_image[keep_o],
+            obs_point=new_index[self.obs_point[keep_o]],
+            obs_xy=self.obs_xy[keep_o],
+            obs_sigma=self.obs_sigma[keep_o],
+            control_point=new_index[self.control_point[ctl]],
+            control_xyz=self.control_xyz[ctl],
+            control_sigma=self.control_sigma[ctl],
+            check_point=new_index[self.check_point[chk]],
+            check_xyz=self.check_xyz[chk],
+            meta=meta,
+        )
+
     def rays_per_point(self) -> np.ndarray:
         return np.bincount(self.obs_point, minlength=self.n_points)
 

@@ -59,36 +59,11 @@ def remove_observations(block: Block, drop: np.ndarray) -> Block:
     """The block without the observations ``drop`` (indices); points left with < 2 rays go too."""
     keep = np.ones(block.n_obs, bool)
     keep[np.asarray(drop, dtype=int)] = False
-    blk = block.replace(
-        obs_image=block.obs_image[keep],
-        obs_point=block.obs_point[keep],
-        obs_xy=block.obs_xy[keep],
-        obs_sigma=block.obs_sigma[keep],
-    )
-    rays = blk.rays_per_point()
+    blk = block.select(observations=keep)
     ctl = np.zeros(blk.n_points, bool)
     ctl[blk.control_point] = True
-    lost = np.flatnonzero((rays < 2) & ~ctl)
-    return _drop_points(blk, lost) if lost.size else blk
-
-
-def _drop_points(block: Block, lost: np.ndarray) -> Block:
-    keepp = np.ones(block.n_points, bool)
-    keepp[lost] = False
-    new_index = np.cumsum(keepp) - 1
-    obs_keep = keepp[block.obs_point]
-    chk_keep = keepp[block.check_point]
-    return block.replace(
-        point_ids=block.point_ids[keepp],
-        X=block.X[keepp],
-        obs_image=block.obs_image[obs_keep],
-        obs_point=new_index[block.obs_point[obs_keep]],
-        obs_xy=block.obs_xy[obs_keep],
-        obs_sigma=block.obs_sigma[obs_keep],
-        control_point=new_index[block.control_point],
-        check_point=new_index[block.check_point[chk_keep]],
-        check_xyz=block.check_xyz[chk_keep],
-    )
+    lost = (blk.rays_per_point() < 2) & ~ctl
+    return blk.select(points=~lost) if lost.any() else blk
 
 
 @dataclass(frozen=True)

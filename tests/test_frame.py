@@ -101,3 +101,18 @@ def test_bad_lines_name_file_and_line(sim, tmp_path, file, line, text, match):
         read_frame_block(tmp_path)
     assert f"{file}, line {line}" in str(err.value)
     assert path.read_text() == before  # the input is never modified
+
+
+def test_select_keeps_arrays_aligned(sim):
+    blk = sim.block.replace(
+        meta=dict(sim.block.meta, extra={"per_point": ["tag"], "tag": np.arange(sim.block.n_points)})
+    )
+    keep = np.ones(blk.n_points, bool)
+    keep[blk.control_point[0]] = False
+    keep[blk.check_point[:3]] = False
+    out = blk.select(points=keep)
+    assert out.n_points == blk.n_points - 4
+    assert len(out.control_point) == len(blk.control_point) - 1 and len(out.check_point) == len(blk.check_point) - 3
+    assert np.array_equal(out.meta["extra"]["tag"], np.flatnonzero(keep))
+    assert np.array_equal(out.point_ids[out.obs_point], blk.point_ids[blk.obs_point[keep[blk.obs_point]]])
+    assert np.array_equal(out.X[out.control_point], out.control_xyz * 0 + blk.X[blk.control_point[1:]])
