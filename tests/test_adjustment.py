@@ -199,3 +199,26 @@ def test_undeterminable_unknowns_are_named():
     with pytest.raises(RankDeficientError, match="cannot be determined") as err:
         adjust(sim.block, AdjustOptions(refine_interior=True))
     assert err.value.parameters
+
+
+def test_datum_from_projection_centre_priors_alone():
+    """GNSS priors on the projection centres (no ground control) define the datum."""
+    sim = simulate_block(SimulationSpec(grid="dense", noise_um=3.0, seed=3))
+    rng = np.random.default_rng(0)
+    n = sim.block.n_images
+    blk = sim.block.replace(
+        control_point=np.zeros(0, np.int64),
+        control_xyz=np.zeros((0, 3)),
+        control_sigma=np.zeros((0, 3)),
+        check_point=np.arange(sim.block.n_points),
+        check_xyz=sim.truth.X,
+        prior_image=np.arange(n),
+        prior_xyz=sim.truth.C + rng.normal(0, 0.05, (n, 3)),
+        prior_sigma=np.full((n, 3), 0.05),
+    )
+    res = adjust(blk)
+    assert res.success and res.datum["projection_centre_priors"] == n
+    assert np.all(_rmse(res) < 0.5)  # m, from 5 cm centres at 1 : 31 600
+    none = blk.replace(prior_image=blk.prior_image[:2], prior_xyz=blk.prior_xyz[:2], prior_sigma=blk.prior_sigma[:2])
+    with pytest.raises(DatumError, match="height value"):
+        adjust(none)
