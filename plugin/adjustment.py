@@ -24,8 +24,8 @@ import scipy.sparse as sp
 from .block import Block
 from .datum import check_datum, describe_datum
 from .errors import OptionsError, RankDeficientError
-from .linalg import factor, rank_check
-from .model import predict
+from .linalg import BlockSchur, cached_structure, factor, point_blocks, rank_check, structured
+from .model import point_jacobian_csr, predict, weighted_jacobian
 from .rotation import exp_so3
 
 __all__ = ["AdjustOptions", "AdjustmentResult", "Layout", "adjust", "linearise", "TERMINATION_MESSAGES"]
@@ -172,79 +172,58 @@ def _cost(block: Block, w) -> tuple[float, np.ndarray]:
 
 
 def _normal(block: Block, lay: Layout, w) -> _Normal:
+    """Weighted normal equations at ``block``'s state.
+
+    Block-structured (``linalg.BlockSchur``, kept as ``ne.parts``) unless the
+    block has very many camera-wide unknowns; then generic sparse products.
+    In the block-structured form ``W`` is built only at the end of ``adjust``.
+    """
     w_obs, w_ctl, w_pri = w
     pred = predict(block, jacobian=True)
-    k = block.n_obs
-    r = ((pred.xy - block.obs_xy) * w_obs).ravel()
-    oi, op, ocam = block.obs_image, block.obs_point, block.obs_camera
-    rows2 = (2 * np.arange(k))[:, None] + np.arange(2)  # (k, 2)
-    R, Cc, V = [], [], []
-    if lay.eo_offset >= 0:
-        R.append(np.broadcast_to(rows2[:, :, None], (k, 2, 6)).ravel())
-        Cc.append(np.broadcast_to(lay.eo_offset + 6 * oi[:, None, None] + np.arange(6), (k, 2, 6)).ravel())
-        V.append((pred.d_eo * w_obs[:, :, None]).ravel())
-    io_o = lay.io_offset[ocam]
-    sel = np.flatnonzero(io_o >= 0)
-    if sel.size:
-        R.append(np.broadcast_to(rows2[sel][:, :, None], (sel.size, 2, 3)).ravel())
-        Cc.append(np.broadcast_to(io_o[sel][:, None, None] + np.arange(3), (sel.size, 2, 3)).ravel())
-        V.append((pred.d_io[sel] * w_obs[sel][:, :, None]).ravel())
-    for j, (idx, dap) in enumerate(pred.d_ap):
-        if lay.ap_offset[j] < 0 or idx.size == 0:
-            continue
-        n_ap = dap.shape[2]
-        R.append(np.broadcast_to(rows2[idx][:, :, None], (idx.size, 2, n_ap)).ravel())
-        Cc.append(np.broadcast_to(lay.ap_offset[j] + np.arange(n_ap), (idx.size, 2, n_ap)).ravel())
-        V.append((dap * w_obs[idx][:, :, None]).ravel())
-    ncp = lay.n
-    if R:
-        Jc = sp.csr_matrix((np.concatenate(V), (np.concatenate(R), np.concatenate(Cc))), shape=(2 * k, ncp))
-    else:
-        Jc = sp.csr_matrix((2 * k, ncp))
+    r = (pred.xy - block.obs_xy) * w_obs
+    eo = lay.eo_offset >= 0
     free = lay.free_point
-    bp = pred.d_point * w_obs[:, :, None] * free[op][:, None, :]
-    Jp = sp.csr_matrix(
-        (
-            bp.ravel(),
-            (
-                np.broadcast_to(rows2[:, :, None], (k, 2, 3)).ravel(),
-                np.broadcast_to(3 * op[:, None, None] + np.arange(3), (k, 2, 3)).ravel(),
-            ),
-        ),
-        shape=(2 * k, 3 * block.n_points),
-    )
-    U = (Jc.T @ Jc).tocsr()
-    W = (Jc.T @ Jp).tocsr()
-    gc = -(Jc.T @ r)
-    m = block.n_points
-    Vb = np.zeros((m, 3, 3))
-    btb = np.einsum("kra,krb->kab", bp, bp).reshape(k, 9)
-    for e in range(9):
-        Vb.reshape(m, 9)[:, e] = np.bincount(op, weights=btb[:, e], minlength=m)
-    rr = r.reshape(k, 2)
-    btr = np.einsum("kra,kr->ka", bp, rr)
-    gp = -np.stack([np.bincount(op, weights=btr[:, a], minlength=m) for a in range(3)], axis=1)
-    cost = float(r @ r)
+    op, m = block.obs_point, block.n_points
+    Jc, A, cams = weighted_jacobian(pred, block, eo, lay.io_offset, lay.ap_offset, w_obs, lay.n)
+    B = pred.d_point
+    B *= w_obs[:, :, None] * free[op][:, None, :]
+    del pred
+    Jp = point_jacobian_csr(B, op, m)
+    n_glob = lay.n - 6 * block.n_images * eo
+    if structured(n_glob, m):
+        bs = BlockSchur(cached_structure(block.obs_image, op, block.n_images, m, n_glob, eo), A, B, cams, r)
+        U, W, V, gc, gp = None, None, bs.V, bs.gc, bs.gp
+    else:
+        bs = None
+        U, W, gc = (Jc.T @ Jc).tocsr(), (Jc.T @ Jp).tocsr(), -(Jc.T @ r.ravel())
+        V, gp = point_blocks(B, r, op, m)
+    cost = float(np.sum(r * r))
+    d3 = np.arange(3)
     if block.control_point.size:
         cp = block.control_point
         wc2 = (w_ctl * free[cp]) ** 2
         dc = block.X[cp] - block.control_xyz
-        Vb[cp[:, None], [0, 1, 2], [0, 1, 2]] += wc2
+        V[cp[:, None], d3, d3] += wc2
         gp[cp] -= wc2 * dc
         cost += float(np.sum((dc * w_ctl) ** 2))
-    if block.prior_image.size and lay.eo_offset >= 0:
+    if block.prior_image.size and eo:
         pi = block.prior_image
         wp2 = w_pri**2
         dpri = block.C[pi] - block.prior_xyz
-        idx = (lay.eo_offset + 6 * pi[:, None] + np.arange(3)).ravel()
-        U = U + sp.csr_matrix((wp2.ravel(), (idx, idx)), shape=U.shape)
+        idx = (lay.eo_offset + 6 * pi[:, None] + d3).ravel()
+        if bs is not None:
+            bs.Uee[pi[:, None], d3, d3] += wp2
+        else:
+            U = U + sp.csr_matrix((wp2.ravel(), (idx, idx)), shape=U.shape)
         gc[idx] -= (wp2 * dpri).ravel()
         cost += float(np.sum((dpri * w_pri) ** 2))
     # Constant coordinates: unit diagonal so that their step is zero.
     fixed = ~free
-    Vb[:, [0, 1, 2], [0, 1, 2]] += fixed
+    V[:, d3, d3] += fixed
     gp[fixed] = 0.0
-    return _Normal(U, W, Vb, gc, gp, Jc, Jp, cost)
+    ne = _Normal(bs.u_sparse() if bs is not None else U, W, V, gc, gp, Jc, Jp, cost)
+    ne.parts = bs
+    return ne
 
 
 def _block_inv_sparse(vinv: np.ndarray) -> sp.csr_matrix:
@@ -253,23 +232,39 @@ def _block_inv_sparse(vinv: np.ndarray) -> sp.csr_matrix:
 
 
 def _solve(ne: _Normal, lam: float, method: str):
-    """One damped Gauss-Newton step (δc, δp) by the Schur complement on points."""
-    ud = ne.U.diagonal()
-    U = ne.U + sp.diags(lam * ud) if lam > 0 else ne.U
-    Vd = ne.V.copy()
-    if lam > 0:
-        Vd[:, [0, 1, 2], [0, 1, 2]] *= 1.0 + lam
-    Vinv = np.linalg.inv(Vd)
-    vinv_gp = np.einsum("pab,pb->pa", Vinv, ne.gp)
-    if ne.U.shape[0]:
-        Vi = _block_inv_sparse(Vinv)
-        S = (U - ne.W @ Vi @ ne.W.T).tocsc()
-        rhs = ne.gc - ne.W @ vinv_gp.ravel()
-        fac = factor(S, method)
-        dc = fac.solve(rhs)
-        dp = np.einsum("pab,pb->pa", Vinv, ne.gp - (ne.W.T @ dc).reshape(-1, 3))
+    """One damped Gauss-Newton step (δc, δp) by the Schur complement on points.
+
+    Block-structured when ``ne.parts`` is there, else generic sparse products.
+    A step whose predicted cost reduction (δᵀg, a lower bound for any damping)
+    is below the rounding level of the cost is returned as zero: at the
+    solution no damping can make it reduce the cost, and the caller's step
+    test then stops instead of raising the damping (one factorisation each).
+    """
+    bs = getattr(ne, "parts", None)
+    S = fac = None
+    if bs is not None:
+        Vinv = bs.vinv(lam)
+        dc, dp = np.zeros(0), np.einsum("pab,pb->pa", Vinv, ne.gp)
+        if bs.n:
+            S, rhs = bs.reduced(lam, Vinv)
+            fac = factor(S, method, upper=True, cache=bs.st)
+            dc = fac.solve(rhs)
+            dp = bs.back(dc, Vinv)
     else:
-        S, fac, dc, dp = None, None, np.zeros(0), vinv_gp
+        U = ne.U + sp.diags(lam * ne.U.diagonal()) if lam > 0 else ne.U
+        Vd = ne.V.copy()
+        if lam > 0:
+            Vd[:, [0, 1, 2], [0, 1, 2]] *= 1.0 + lam
+        Vinv = np.linalg.inv(Vd)
+        dc, dp = np.zeros(0), np.einsum("pab,pb->pa", Vinv, ne.gp)
+        if ne.U.shape[0]:
+            S = (U - ne.W @ _block_inv_sparse(Vinv) @ ne.W.T).tocsc()
+            fac = factor(S, method)
+            dc = fac.solve(ne.gc - ne.W @ dp.ravel())
+            dp = np.einsum("pab,pb->pa", Vinv, ne.gp - (ne.W.T @ dc).reshape(-1, 3))
+    rounding = 1e-13  # relative rounding level of the cost (a sum of up to millions of squares)
+    if float(dc @ ne.gc) + float(np.sum(dp * ne.gp)) <= rounding * ne.cost:
+        dc, dp = np.zeros_like(dc), np.zeros_like(dp)
     return dc, dp, S, fac, Vinv
 
 
@@ -338,7 +333,10 @@ class AdjustmentResult:
 
 
 def _point_cofactors(ne: _Normal, Vinv: np.ndarray, Qcc: np.ndarray, chunk: int = 2000) -> np.ndarray:
-    """Q_pp = V⁻¹ + V⁻¹ Wᵀ Qcc W V⁻¹ per point, 3 × 3 blocks, chunked over points."""
+    """Q_pp = V⁻¹ + V⁻¹ Wᵀ Qcc W V⁻¹ per point, 3 × 3 blocks (block-structured, or chunked over points)."""
+    bs = getattr(ne, "parts", None)
+    if bs is not None:
+        return bs.point_cofactors(Vinv, Qcc)
     m = len(Vinv)
     out = Vinv.copy()
     if Qcc.size == 0:
@@ -353,10 +351,36 @@ def _point_cofactors(ne: _Normal, Vinv: np.ndarray, Qcc: np.ndarray, chunk: int 
     return out
 
 
-def _rank_check_at(ne: _Normal, lay: Layout, opt: AdjustOptions) -> None:
+def _rank_check_at(ne: _Normal, lay: Layout, opt: AdjustOptions):
+    """Rank check of the undamped reduced matrix; returns (factor of the unit-diagonal matrix, scale) or None."""
+    if not lay.n:
+        return None
+    bs = getattr(ne, "parts", None)
+    if bs is not None:
+        S, _ = bs.reduced(0.0, bs.vinv(0.0))
+        return rank_check(S, lay.names, opt.rank_tol, opt.solver, upper=True, cache=bs.st)
+    S = (ne.U - ne.W @ _block_inv_sparse(np.linalg.inv(ne.V)) @ ne.W.T).tocsc()
+    return rank_check(S, lay.names, opt.rank_tol, opt.solver)
+
+
+def _covariance(ne: _Normal, lay: Layout, opt: AdjustOptions, sigma0: float) -> tuple[np.ndarray, np.ndarray]:
+    """The covariance step: (Qcc of the reduced unknowns, σ0²-scaled 3 × 3 covariance of every point)."""
     if lay.n:
-        S = (ne.U - ne.W @ _block_inv_sparse(np.linalg.inv(ne.V)) @ ne.W.T).tocsc()
-        rank_check(S, lay.names, opt.rank_tol, opt.solver)
+        chk = _rank_check_at(ne, lay, opt)
+        if chk is None:
+            S = (ne.U - ne.W @ _block_inv_sparse(np.linalg.inv(ne.V)) @ ne.W.T).tocsc()
+            Qcc = factor(S, opt.solver).inverse()
+        else:
+            fac, s = chk
+            Qcc = fac.inverse()
+            Qcc *= s[:, None]
+            Qcc *= s[None, :]
+    else:
+        Qcc = np.zeros((0, 0))
+    point_cov = _point_cofactors(ne, np.linalg.inv(ne.V), Qcc) * sigma0**2
+    point_cov[~lay.free_point.any(axis=1)] = 0.0
+    point_cov *= lay.free_point[:, :, None] & lay.free_point[:, None, :]
+    return Qcc, point_cov
 
 
 def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResult:
@@ -430,16 +454,10 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
     v = pred.xy - block.obs_xy
     Qcc = point_cov = None
     Vinv = np.linalg.inv(ne.V)
+    if ne.W is None:  # block-structured normal equations: W once, at the solution
+        ne.W = ne.parts.w_sparse()
     if opt.covariance:
-        if lay.n:
-            S = (ne.U - ne.W @ _block_inv_sparse(Vinv) @ ne.W.T).tocsc()
-            rank_check(S, lay.names, opt.rank_tol, opt.solver)
-            Qcc = factor(S, opt.solver).inverse()
-        else:
-            Qcc = np.zeros((0, 0))
-        point_cov = _point_cofactors(ne, Vinv, Qcc) * sigma0**2
-        point_cov[~lay.free_point.any(axis=1)] = 0.0
-        point_cov *= lay.free_point[:, :, None] & lay.free_point[:, None, :]
+        Qcc, point_cov = _covariance(ne, lay, opt, sigma0)
     ctl = state.X[block.control_point] - block.control_xyz if block.control_point.size else np.zeros((0, 3))
     return AdjustmentResult(
         block=state,

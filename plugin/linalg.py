@@ -1,12 +1,29 @@
-"""Solving the reduced (camera) system: dense Cholesky or sparse LU, one interface.
+"""Solving the reduced (camera) system: dense Cholesky, CHOLMOD or sparse LU, one interface.
 
 The reduced system is symmetric positive definite once the datum is fixed.
-``dense`` uses LAPACK Cholesky; ``sparse`` uses SuperLU in symmetric mode on
-a minimum-degree ordering. ``auto`` picks dense up to ``DENSE_MAX`` unknowns,
-where dense was measured to be faster on this kind of machine.
+``dense`` uses LAPACK Cholesky; ``sparse`` uses CHOLMOD's supernodal Cholesky
+(``scikit-sparse``, an optional dependency) when it is installed, otherwise
+SuperLU in symmetric mode on a minimum-degree ordering. ``auto`` picks CHOLMOD
+when it is there (it was faster than dense LAPACK at every size measured on
+the 2-core machine, see benchmarks/README.md), else dense up to ``DENSE_MAX``
+unknowns and SuperLU above.
+
+A sparse matrix handed to ``factor`` or ``rank_check`` with ``upper=True``
+holds the upper triangle (row ≤ column); entries below the diagonal are
+ignored. That is the form ``BlockSchur`` assembles.
+
+The second half of the module is the block-structured Schur complement of
+bundle adjustment (``SchurStructure``, ``BlockSchur``): the normal equations
+of image observations kept as per-observation 2 × 6 (exterior orientation),
+2 × 3 (point) and 2 × g (camera-wide unknowns: interior orientation and APs)
+blocks, with the points eliminated in 3 × 3 blocks. Everything is vectorised
+over observations, points and images; Python loops run over chunks (memory)
+and over cameras (each camera has its own AP set), never over observations.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
@@ -15,59 +32,176 @@ import scipy.sparse.linalg as spla
 
 from .errors import RankDeficientError
 
-__all__ = ["Factor", "factor", "rank_check", "DENSE_MAX"]
+try:  # optional: CHOLMOD through scikit-sparse
+    from sksparse.cholmod import CholmodNotPositiveDefiniteError
+    from sksparse.cholmod import analyze as _cholmod_analyze
+
+    HAVE_CHOLMOD = True
+except ImportError:  # pragma: no cover - depends on the machine
+    HAVE_CHOLMOD = False
+
+__all__ = [
+    "Factor",
+    "factor",
+    "rank_check",
+    "choose",
+    "DENSE_MAX",
+    "HAVE_CHOLMOD",
+    "SchurStructure",
+    "BlockSchur",
+    "schur_structure",
+    "cached_structure",
+    "segment_sum",
+    "point_blocks",
+    "structured",
+    "CameraBlock",
+]
 
 DENSE_MAX = 2500
+_CHUNK = 1 << 17  # rows per chunk of the per-observation / per-pair products
+
+
+def _full(a, upper: bool):
+    """The full symmetric matrix of ``a`` (sparse or dense); ``upper``: only its upper triangle is valid."""
+    if not upper:
+        return a
+    if sp.issparse(a):
+        t = sp.triu(a, format="csr")
+        return (t + sp.triu(t, 1, format="csr").T).tocsc()
+    t = np.triu(a)
+    return t + np.triu(t, 1).T
+
+
+def _dense_upper(a) -> np.ndarray:
+    return a.toarray() if sp.issparse(a) else np.array(a, dtype=float)
 
 
 class Factor:
-    """A factorised SPD matrix: ``solve(b)`` and ``inverse()``."""
+    """A factorised SPD matrix: ``solve(b)`` and ``inverse()``.
 
-    def __init__(self, a, method: str):
+    ``symbolic``: a CHOLMOD analysis of a matrix with the same pattern (re-used).
+    """
+
+    def __init__(self, a, method: str, upper: bool = False, symbolic=None):
         self.n = a.shape[0]
         self.method = method
         if method == "dense":
-            dense = a.toarray() if sp.issparse(a) else np.asarray(a)
             try:
-                self._cho = sla.cho_factor(dense, lower=False, check_finite=False)
+                self._cho = sla.cho_factor(_dense_upper(a), lower=False, overwrite_a=True, check_finite=False)
             except np.linalg.LinAlgError as exc:
                 raise RankDeficientError(f"reduced normal matrix is not positive definite ({exc})") from exc
+        elif method == "cholmod":
+            lower = _lower_csc(a)
+            f = symbolic.copy() if symbolic is not None else _cholmod_analyze(lower, mode="supernodal")
+            try:
+                f.cholesky_inplace(lower)
+            except CholmodNotPositiveDefiniteError as exc:
+                raise RankDeficientError(f"reduced normal matrix is not positive definite ({exc})") from exc
+            self._f = f
         else:
             self._lu = spla.splu(
-                sp.csc_matrix(a),
+                sp.csc_matrix(_full(a, upper)),
                 permc_spec="MMD_AT_PLUS_A",
                 diag_pivot_thresh=0.0,
                 options={"SymmetricMode": True},
             )
 
     def solve(self, b: np.ndarray) -> np.ndarray:
+        b = np.asarray(b, dtype=float)
         if self.method == "dense":
             return sla.cho_solve(self._cho, b, check_finite=False)
-        return self._lu.solve(np.asarray(b, dtype=float))
+        if self.method == "cholmod":
+            return self._f.solve_A(b)
+        return self._lu.solve(b)
 
-    def inverse(self) -> np.ndarray:
-        return self.solve(np.eye(self.n))
+    def inverse(self, chunk: int = 1024) -> np.ndarray:
+        """The full inverse (n × n)."""
+        if self.method == "dense":
+            c, _ = self._cho
+            inv, info = sla.lapack.dpotri(c, lower=0, overwrite_c=False)
+            if info:
+                raise RankDeficientError(f"reduced normal matrix could not be inverted (LAPACK info {info})")
+            return np.triu(inv) + np.triu(inv, 1).T
+        out = np.empty((self.n, self.n))
+        for s in range(0, self.n, chunk):
+            e = min(self.n, s + chunk)
+            rhs = np.zeros((self.n, e - s))
+            rhs[np.arange(s, e), np.arange(e - s)] = 1.0
+            out[:, s:e] = self.solve(rhs)
+        return out
 
 
 def choose(n: int, method: str) -> str:
+    """The backend for ``method`` ("auto", "dense", "sparse") and ``n`` unknowns."""
     if method == "auto":
+        if HAVE_CHOLMOD:
+            return "cholmod"
         return "dense" if n <= DENSE_MAX else "sparse"
+    if method == "sparse" and HAVE_CHOLMOD:
+        return "cholmod"
     return method
 
 
-def factor(a, method: str = "auto") -> Factor:
-    return Factor(a, choose(a.shape[0], method))
+def _lower_csc(a) -> sp.csc_matrix:
+    """The matrix whose lower triangle CHOLMOD reads: the transpose of ``a``'s upper-triangle CSR."""
+    return sp.csc_matrix(a.T) if sp.issparse(a) else sp.csc_matrix(np.tril(np.asarray(a).T))
 
 
-def rank_check(a, names: list[str], tol: float, method: str = "auto") -> None:
+def _symbolic(a, kind: str, cache):
+    """The CHOLMOD analysis of ``a``'s pattern, kept on ``cache`` (any object with a ``symbolic`` attribute)."""
+    if kind != "cholmod" or cache is None:
+        return None
+    if getattr(cache, "symbolic", None) is None or cache.symbolic_n != a.shape[0]:
+        cache.symbolic = _cholmod_analyze(_lower_csc(a), mode="supernodal")
+        cache.symbolic_n = a.shape[0]
+    return cache.symbolic
+
+
+def factor(a, method: str = "auto", upper: bool = False, cache=None) -> Factor:
+    """Factorise the SPD matrix ``a`` with the backend ``choose`` picks (``cache``: re-use its CHOLMOD analysis)."""
+    kind = choose(a.shape[0], method)
+    return Factor(a, kind, upper, _symbolic(a, kind, cache))
+
+
+def _scaled(a, s: np.ndarray):
+    if sp.issparse(a):
+        d = sp.diags(s)
+        return (d @ a @ d).tocsr()
+    return a * s[:, None] * s[None, :]
+
+
+def _rank_deficient(bad, names):
+    listed = ", ".join(names[i] for i in bad[:12])
+    return RankDeficientError(
+        f"the normal equations are singular: {len(bad)} unknown(s) cannot be determined from this block "
+        f"(the last of each dependent group: {listed}). Add control, fix these unknowns, or drop these "
+        "parameters from the AP set.",
+        [names[i] for i in bad],
+    )
+
+
+def _lu_pivots_bad(scaled, tol: float) -> np.ndarray:
+    lu = spla.splu(
+        sp.csc_matrix(scaled), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+    )
+    u = np.abs(lu.U.diagonal())
+    orig = np.argsort(lu.perm_c)
+    return orig[np.flatnonzero(u < tol)]
+
+
+def rank_check(a, names: list[str], tol: float, method: str = "auto", upper: bool = False, cache=None):
     """Raise RankDeficientError naming unknowns the (undamped) matrix cannot determine.
 
     The matrix is scaled to unit diagonal first; a pivot below ``tol`` in a
-    pivoted Cholesky (dense) or a symmetric LU (sparse) marks a dependent unknown.
+    pivoted Cholesky (dense), a supernodal Cholesky (CHOLMOD; a failed one is
+    repeated as a symmetric LU to name the unknowns) or a symmetric LU (sparse)
+    marks a dependent unknown. Returns ``(factor of the scaled matrix, scale)``
+    for the CHOLMOD and dense backends (``a⁻¹ = diag(s) · scaled⁻¹ · diag(s)``),
+    else ``None``.
     """
     n = a.shape[0]
     if n == 0:
-        return
+        return None
     d = np.asarray(a.diagonal()).ravel()
     dead = np.flatnonzero(~(d > 0))
     if dead.size:
@@ -76,27 +210,524 @@ def rank_check(a, names: list[str], tol: float, method: str = "auto") -> None:
             [names[i] for i in dead],
         )
     s = 1.0 / np.sqrt(d)
-    if choose(n, method) == "dense":
-        dense = a.toarray() if sp.issparse(a) else np.asarray(a)
-        scaled = dense * s[:, None] * s[None, :]
-        _, piv, rank, info = sla.lapack.dpstrf(scaled, tol=tol, lower=0)
+    scaled = _scaled(a, s)
+    kind = choose(n, method)
+    if kind == "dense":
+        _, piv, rank, info = sla.lapack.dpstrf(_dense_upper(scaled), tol=tol, lower=0)
         bad = (piv[rank:] - 1) if rank < n else np.zeros(0, int)
-    else:
-        dm = sp.diags(s)
-        lu = spla.splu(
-            sp.csc_matrix(dm @ a @ dm),
-            permc_spec="MMD_AT_PLUS_A",
-            diag_pivot_thresh=0.0,
-            options={"SymmetricMode": True},
-        )
-        u = np.abs(lu.U.diagonal())
-        orig = np.argsort(lu.perm_c)
-        bad = orig[np.flatnonzero(u < tol)]
+        if len(bad):
+            raise _rank_deficient(bad, names)
+        return Factor(scaled, "dense", upper), s
+    if kind == "cholmod":
+        try:
+            f = Factor(scaled, "cholmod", upper, _symbolic(scaled, kind, cache))
+        except RankDeficientError:
+            f = None
+        if f is not None:
+            piv = f._f.D()
+            bad = np.asarray(f._f.P())[np.flatnonzero(piv < tol)]
+            if not len(bad):
+                return f, s
+        bad = _lu_pivots_bad(_full(scaled, upper), tol)
+        if not len(bad):  # CHOLMOD failed on round-off only: name the smallest pivot
+            raise RankDeficientError("the reduced normal matrix is not positive definite", [])
+        raise _rank_deficient(bad, names)
+    bad = _lu_pivots_bad(_full(scaled, upper), tol)
     if len(bad):
-        listed = ", ".join(names[i] for i in bad[:12])
-        raise RankDeficientError(
-            f"the normal equations are singular: {len(bad)} unknown(s) cannot be determined from this block "
-            f"(the last of each dependent group: {listed}). Add control, fix these unknowns, or drop these "
-            "parameters from the AP set.",
-            [names[i] for i in bad],
+        raise _rank_deficient(bad, names)
+    return None
+
+
+# ---------------------------------------------------------------- block-structured Schur complement
+
+
+def segment_sum(fn, order: np.ndarray, starts: np.ndarray, n_seg: int, chunk: int = _CHUNK) -> np.ndarray:
+    """Per-segment sums of ``fn(rows)`` over ``order`` split at ``starts`` (n_seg + 1 boundaries).
+
+    ``fn`` maps an array of row indices to their values (len(rows), ...); it is
+    called on chunks of about ``chunk`` rows that end at segment boundaries, so
+    the per-row values never exist for all rows at once. Empty segments sum to 0.
+    """
+    nonempty = np.flatnonzero(starts[1:] > starts[:-1])
+    out = None
+    s = starts[nonempty]
+    for lo, hi in _cuts(s, int(starts[-1]), chunk):
+        a, b = int(s[lo]), int(s[hi]) if hi < len(s) else int(starts[-1])
+        part = np.add.reduceat(fn(order[a:b]), s[lo:hi] - a, axis=0)
+        if out is None:
+            out = np.zeros((n_seg,) + part.shape[1:])
+        out[nonempty[lo:hi]] = part
+    if out is None:
+        probe = fn(order[:0])
+        out = np.zeros((n_seg,) + probe.shape[1:])
+    return out
+
+
+def _cuts(seg_starts: np.ndarray, end: int, chunk: int):
+    """Ranges [lo, hi) of segment numbers whose rows span about ``chunk`` rows each."""
+    if len(seg_starts) == 0:
+        return []
+    marks = np.searchsorted(seg_starts, np.arange(seg_starts[0], end, chunk), side="right") - 1
+    marks = np.unique(np.append(np.maximum(marks, 0), len(seg_starts)))
+    if marks[0] != 0:
+        marks = np.insert(marks, 0, 0)
+    return [(int(a), int(b)) for a, b in zip(marks[:-1], marks[1:]) if b > a]
+
+
+def _groups(key: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(order, starts): a stable sort of ``key`` and the n + 1 boundaries of each value's run."""
+    order = np.argsort(key, kind="stable")
+    return order, np.searchsorted(key[order], np.arange(n + 1))
+
+
+@dataclass
+class SchurStructure:
+    """Index arrays of one observation graph, computed once and reused at every iteration.
+
+    The S pattern is block upper triangular: one 6 × 6 block per pair of images
+    (i ≤ i') that see a common point (diagonal blocks always), then ``n_glob``
+    dense columns for the camera-wide unknowns, then the upper triangle of the
+    n_glob × n_glob block.
+    """
+
+    n_img: int
+    n_pt: int
+    n_glob: int
+    eo: bool
+    obs_image: np.ndarray
+    obs_point: np.ndarray
+    img_order: np.ndarray
+    img_starts: np.ndarray
+    pt_order: np.ndarray
+    pt_starts: np.ndarray
+    pair_a: np.ndarray  # observation indices of the ordered pairs (same point, image_a ≤ image_b)
+    pair_b: np.ndarray
+    pair_block_starts: np.ndarray  # nb + 1 boundaries, pairs sorted by block
+    block_row: np.ndarray  # (nb,) image of the block row
+    block_col: np.ndarray
+    diag_block: np.ndarray  # (n_img,) block index of (i, i)
+    indptr: np.ndarray
+    indices: np.ndarray
+    gather: np.ndarray  # S.data = source[gather], source = [blocks, S_eg, S_gg]
+    diag_pos: np.ndarray  # positions of the diagonal of S in S.data
+    symbolic: object = None  # CHOLMOD analysis of the pattern (set by ``factor``)
+    symbolic_n: int = -1
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return 6 * self.n_img * self.eo + self.n_glob
+
+    def matches(self, obs_image, obs_point, n_img, n_pt, n_glob, eo) -> bool:
+        return (
+            self.obs_image is obs_image
+            and self.obs_point is obs_point
+            and (self.n_img, self.n_pt, self.n_glob, self.eo) == (n_img, n_pt, n_glob, eo)
         )
+
+
+def _pairs(obs_image: np.ndarray, pt_order: np.ndarray, pt_starts: np.ndarray):
+    """Ordered observation pairs (a, b) of each point with image_a ≤ image_b (both orders for equal images)."""
+    r = np.diff(pt_starts)
+    pa, pb = [], []
+    for length in np.unique(r[r > 0]):  # a handful of distinct track lengths
+        pts = np.flatnonzero(r == length)
+        obs = pt_order[pt_starts[pts][:, None] + np.arange(length)]  # (m_r, length)
+        ia, ib = np.nonzero(np.ones((length, length), bool))
+        a, b = obs[:, ia].ravel(), obs[:, ib].ravel()
+        keep = obs_image[a] <= obs_image[b]
+        pa.append(a[keep])
+        pb.append(b[keep])
+    if not pa:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(pa), np.concatenate(pb)
+
+
+def schur_structure(obs_image, obs_point, n_img: int, n_pt: int, n_glob: int, eo: bool) -> SchurStructure:
+    """The block pattern of S and the index maps of one observation graph."""
+    img_order, img_starts = _groups(obs_image, n_img)
+    pt_order, pt_starts = _groups(obs_point, n_pt)
+    if eo:
+        pa, pb = _pairs(obs_image, pt_order, pt_starts)
+        key = np.concatenate([obs_image[pa] * n_img + obs_image[pb], np.arange(n_img) * (n_img + 1)])
+        ukey, inv = np.unique(key, return_inverse=True)
+        inv = inv[: len(pa)]
+        o = np.argsort(inv, kind="stable")
+        pa, pb = pa[o], pb[o]
+        nb = len(ukey)
+        pair_block_starts = np.searchsorted(inv[o], np.arange(nb + 1))
+        block_row, block_col = ukey // n_img, ukey % n_img
+        diag_block = np.searchsorted(ukey, np.arange(n_img) * (n_img + 1))
+    else:
+        pa = pb = np.zeros(0, np.int64)
+        nb = 0
+        pair_block_starts = np.zeros(1, np.int64)
+        block_row = block_col = diag_block = np.zeros(0, np.int64)
+    indptr, indices, gather, diag_pos = _pattern(n_img if eo else 0, n_glob, block_row, block_col)
+    return SchurStructure(
+        n_img, n_pt, n_glob, eo, obs_image, obs_point, img_order, img_starts, pt_order, pt_starts,
+        pa, pb, pair_block_starts, block_row, block_col, diag_block, indptr, indices, gather, diag_pos,
+    )  # fmt: skip
+
+
+def _pattern(n_img: int, g: int, block_row, block_col):
+    """CSR pattern of the upper-triangular S and the gather map from [blocks (nb,6,6), S_eg (n,6,g), S_gg (g,g)]."""
+    nb = len(block_row)
+    ne = 6 * n_img
+    per_row = np.bincount(block_row, minlength=n_img)  # blocks per block row
+    first = np.concatenate([[0], np.cumsum(per_row)])
+    row_len_e = np.repeat(6 * per_row + g, 6)  # scalar rows of the EO part
+    row_len_g = g - np.arange(g)
+    lens = np.concatenate([row_len_e, row_len_g]).astype(np.int64)
+    indptr = np.concatenate([[0], np.cumsum(lens)])
+    nnz = int(indptr[-1])
+    indices = np.empty(nnz, np.int64)
+    gather = np.empty(nnz, np.int64)
+    if nb:
+        # block entries: scalar row 6i+a, block q (k-th in its row), column 6·col+c
+        b = np.arange(nb)
+        kth = b - first[block_row]
+        a, c = np.meshgrid(np.arange(6), np.arange(6), indexing="ij")
+        pos = indptr[6 * block_row[:, None, None] + a] + 6 * kth[:, None, None] + c  # (nb, 6, 6)
+        indices[pos] = 6 * block_col[:, None, None] + c
+        gather[pos] = 36 * b[:, None, None] + 6 * a + c
+    if g and n_img:
+        i, a, c = np.meshgrid(np.arange(n_img), np.arange(6), np.arange(g), indexing="ij")
+        pos = indptr[6 * i + a] + 6 * per_row[i] + c
+        indices[pos] = ne + c
+        gather[pos] = 36 * nb + (i * 6 + a) * g + c
+    if g:
+        r, c = np.triu_indices(g)
+        pos = indptr[ne + r] + (c - r)
+        indices[pos] = ne + c
+        gather[pos] = 36 * nb + ne * g + r * g + c
+    diag_pos = np.empty(ne + g, np.int64)
+    if nb:
+        db = np.searchsorted(block_row * n_img + block_col, np.arange(n_img) * (n_img + 1))
+        kth_d = db - first[np.arange(n_img)]
+        rows = np.arange(ne)
+        diag_pos[:ne] = indptr[rows] + 6 * np.repeat(kth_d, 6) + rows % 6
+    if g:
+        diag_pos[ne:] = indptr[ne + np.arange(g)]
+    idx_type = np.int32 if max(nnz, ne + g) < 2**31 - 1 else np.int64
+    return indptr.astype(idx_type), indices.astype(idx_type), gather, diag_pos
+
+
+GLOBAL_DENSE_MAX = 64  # camera-wide unknowns held dense in the block-structured form
+
+
+def structured(n_glob: int, n_pt: int) -> bool:
+    """Whether the block-structured normal equations suit a block with ``n_glob`` camera-wide unknowns."""
+    return n_glob <= GLOBAL_DENSE_MAX or 3 * n_pt * n_glob <= 1 << 24
+
+
+def point_blocks(B: np.ndarray, r: np.ndarray, obs_point: np.ndarray, n_pt: int) -> tuple[np.ndarray, np.ndarray]:
+    """V = Σ BᵀB (m, 3, 3) and gp = −Σ Bᵀr (m, 3) per point."""
+    order, starts = _groups(obs_point, n_pt)
+    V = segment_sum(lambda i: np.einsum("kra,krb->kab", B[i], B[i]), order, starts, n_pt)
+    gp = -segment_sum(lambda i: np.einsum("kra,kr->ka", B[i], r[i]), order, starts, n_pt)
+    return V, gp
+
+
+_STRUCTURE: list[SchurStructure] = []  # the last structure built (the iterations of one adjustment share it)
+
+
+def cached_structure(obs_image, obs_point, n_img: int, n_pt: int, n_glob: int, eo: bool) -> SchurStructure:
+    """``schur_structure`` of this observation graph, re-used while the graph stays the same."""
+    for st in _STRUCTURE:
+        if (st.n_img, st.n_pt, st.n_glob, st.eo) == (n_img, n_pt, n_glob, eo) and (
+            (st.obs_image is obs_image and st.obs_point is obs_point)
+            or (np.array_equal(st.obs_image, obs_image) and np.array_equal(st.obs_point, obs_point))
+        ):
+            return st
+    st = schur_structure(obs_image, obs_point, n_img, n_pt, n_glob, eo)
+    _STRUCTURE[:] = [st]
+    return st
+
+
+@dataclass
+class CameraBlock:
+    """The camera-wide unknowns (interior orientation, APs) of one camera's observations."""
+
+    obs: np.ndarray  # (n_j,) observation indices
+    col: int  # first column among the camera-wide unknowns
+    J: np.ndarray  # (n_j, 2, g_j) weighted Jacobian
+
+    @property
+    def g(self) -> int:
+        return self.J.shape[2]
+
+
+def _t(x: np.ndarray) -> np.ndarray:
+    """Contiguous transpose of the last two axes (numpy's small batched matmul wants contiguous operands)."""
+    return np.ascontiguousarray(np.swapaxes(x, -1, -2))
+
+
+def inv3(V: np.ndarray) -> np.ndarray:
+    """Inverses of symmetric 3 × 3 matrices (m, 3, 3) by cofactors (np.linalg.inv where one is singular)."""
+    a, b, c = V[:, 0, 0], V[:, 0, 1], V[:, 0, 2]
+    d, e, f = V[:, 1, 1], V[:, 1, 2], V[:, 2, 2]
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    if not np.all(det > 0):
+        return np.linalg.inv(V)
+    out = np.empty_like(V)
+    inv_det = 1.0 / det
+    for (i, j), cof in zip(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), (c00, c01, c02, c11, c12, c22)):
+        out[:, i, j] = cof * inv_det
+        out[:, j, i] = out[:, i, j]
+    return out
+
+
+def _chunks(order: np.ndarray, starts: np.ndarray, chunk: int = _CHUNK):
+    """(rows, per-row local segment, segment numbers) per chunk of ``order`` split at segment boundaries.
+
+    ``rows`` is a slice when ``order`` is the identity (no gather needed).
+    """
+    nonempty = np.flatnonzero(starts[1:] > starts[:-1])
+    s = starts[nonempty]
+    identity = len(order) == 0 or (order[0] == 0 and order[-1] == len(order) - 1 and np.all(np.diff(order) == 1))
+    for lo, hi in _cuts(s, int(starts[-1]), chunk):
+        a, b = int(s[lo]), int(s[hi]) if hi < len(s) else int(starts[-1])
+        rows = slice(a, b) if identity else order[a:b]
+        local = np.repeat(np.arange(hi - lo), np.diff(np.append(s[lo:hi], b)))
+        yield rows, local, nonempty[lo:hi]
+
+
+def seg_outer(X: np.ndarray, Y: np.ndarray, seg: np.ndarray, n_seg: int) -> np.ndarray:
+    """Σ over the rows k with seg[k] = s of X_kᵀ Y_k: X (c, R, a), Y (c, R, b) → (n_seg, a, b).
+
+    One sparse × dense product (scipy's compiled kernel), much faster than a
+    batched matmul followed by a segment reduction.
+    """
+    c, R, a = X.shape
+    b = Y.shape[2]
+    X = np.ascontiguousarray(X)
+    idx = np.broadcast_to((a * seg)[:, None, None] + np.arange(a), (c, R, a))
+    E = sp.csr_matrix((X.ravel(), idx.ravel(), np.arange(0, c * R * a + 1, a)), shape=(c * R, a * n_seg))
+    return (E.T @ np.ascontiguousarray(Y).reshape(c * R, b)).reshape(n_seg, a, b)
+
+
+class BlockSchur:
+    """Weighted normal equations of one state in blocks, and the damped reduced system.
+
+    A (k, 2, 6): exterior orientation, B (k, 2, 3): points (zero for constant
+    coordinates), cams: the camera-wide blocks, r (k, 2): weighted residuals.
+    Normal blocks: U_ee (n, 6, 6), U_eg (n, 6, g), U_gg (g, g), W_eᵀ (k, 3, 6) =
+    BᵀA per observation, W_g (m, 3, g) = Σ BᵀJ_g per point, V (m, 3, 3),
+    gradients gc = −Jcᵀr and gp = −Jpᵀr. Callers may add pseudo-observations
+    to U_ee, gc, V and gp before ``reduced``.
+    """
+
+    def __init__(self, st: SchurStructure, A, B: np.ndarray, cams: list[CameraBlock], r: np.ndarray):
+        self.st, self.cams = st, cams
+        n, m, g = (st.n_img if st.eo else 0), st.n_pt, st.n_glob
+        self.Uee = np.zeros((n, 6, 6))
+        self.Ueg = np.zeros((n, 6, g))
+        self.Ugg = np.zeros((g, g))
+        self.Wg = np.zeros((m, 3, g))
+        gce, gcg = np.zeros((n, 6)), np.zeros(g)
+        r3 = r[:, :, None]
+        pv = np.zeros((m, 3, 4))  # [V | −gp] per point
+        for rows, loc, sg in _chunks(st.pt_order, st.pt_starts):
+            Bc = B[rows]
+            pv[sg] += seg_outer(Bc, np.concatenate([Bc, r3[rows]], axis=2), loc, len(sg))
+        self.V, self.gp = np.ascontiguousarray(pv[:, :, :3]), -pv[:, :, 3]
+        self.WeT = np.empty((len(B), 3, 6)) if n else np.zeros((len(B), 3, 0))
+        if n:
+            ue = np.zeros((n, 6, 7))  # [U_ee | −gc_e] per image
+            for rows, loc, sg in _chunks(st.img_order, st.img_starts):
+                Ac = np.ascontiguousarray(A[rows])
+                ue[sg] += seg_outer(Ac, np.concatenate([Ac, r3[rows]], axis=2), loc, len(sg))
+                self.WeT[rows] = np.matmul(_t(B[rows]), Ac)
+            self.Uee, gce = np.ascontiguousarray(ue[:, :, :6]), ue[:, :, 6]
+        for cb in cams:
+            gcg[cb.col : cb.col + cb.g] = self._camera_parts(cb, A if n else None, B, r)
+        self.gc = np.concatenate([-gce.ravel(), -gcg])
+
+    def _camera_parts(self, cb: CameraBlock, A, B: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """U_gg, U_eg and W_g of one camera's unknowns; returns its Jᵀr."""
+        st = self.st
+        sl = slice(cb.col, cb.col + cb.g)
+        jr = np.zeros(cb.g)
+        order, starts = _groups(st.obs_image[cb.obs], st.n_img)
+        for rows, loc, sg in _chunks(order, starts):
+            J = np.ascontiguousarray(cb.J[rows])
+            obs = cb.obs[rows]
+            Jf = J.reshape(-1, cb.g)
+            self.Ugg[sl, sl] += Jf.T @ Jf
+            jr += Jf.T @ r[obs].ravel()
+            if A is not None:
+                self.Ueg[sg, :, sl] += seg_outer(A[obs], J, loc, len(sg))
+        order, starts = _groups(st.obs_point[cb.obs], st.n_pt)
+        for rows, loc, sg in _chunks(order, starts):
+            self.Wg[sg, :, sl] += seg_outer(B[cb.obs[rows]], cb.J[rows], loc, len(sg))
+        return jr
+
+    # ---------------------------------------------------------------- sizes and sparse forms
+
+    @property
+    def n(self) -> int:
+        return self.st.n
+
+    @property
+    def ne(self) -> int:
+        return 6 * self.st.n_img if self.st.eo else 0
+
+    def u_sparse(self) -> sp.csr_matrix:
+        """U = JcᵀJc as a full symmetric sparse matrix."""
+        n, g, ne = (self.st.n_img if self.st.eo else 0), self.st.n_glob, self.ne
+        rows, cols, vals = [], [], []
+        if n:
+            i, a, c = np.arange(n)[:, None, None], np.arange(6)[None, :, None], np.arange(6)[None, None, :]
+            rows.append(np.broadcast_to(6 * i + a, (n, 6, 6)).ravel())
+            cols.append(np.broadcast_to(6 * i + c, (n, 6, 6)).ravel())
+            vals.append(self.Uee.ravel())
+            if g:
+                re = np.broadcast_to(6 * i + a, (n, 6, g)).ravel()
+                cg = np.broadcast_to(ne + np.arange(g)[None, None, :], (n, 6, g)).ravel()
+                rows += [re, cg]
+                cols += [cg, re]
+                vals += [self.Ueg.ravel(), self.Ueg.ravel()]
+        if g:
+            r, c = np.meshgrid(np.arange(g), np.arange(g), indexing="ij")
+            rows.append(ne + r.ravel())
+            cols.append(ne + c.ravel())
+            vals.append(self.Ugg.ravel())
+        if not rows:
+            return sp.csr_matrix((self.n, self.n))
+        coo = (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols)))
+        return sp.csr_matrix(coo, shape=(self.n, self.n))
+
+    def w_sparse(self) -> sp.csr_matrix:
+        """W = JcᵀJp (n × 3m)."""
+        st = self.st
+        m, g, ne = st.n_pt, st.n_glob, self.ne
+        rows, cols, vals = [], [], []
+        if ne:
+            k = len(self.WeT)
+            c = 3 * st.obs_point[:, None, None] + np.arange(3)[None, :, None]
+            r = 6 * st.obs_image[:, None, None] + np.arange(6)[None, None, :]
+            rows.append(np.broadcast_to(r, (k, 3, 6)).ravel())
+            cols.append(np.broadcast_to(c, (k, 3, 6)).ravel())
+            vals.append(self.WeT.ravel())
+        if g:
+            c = 3 * np.arange(m)[:, None, None] + np.arange(3)[None, :, None]
+            r = ne + np.arange(g)[None, None, :]
+            rows.append(np.broadcast_to(r, (m, 3, g)).ravel())
+            cols.append(np.broadcast_to(c, (m, 3, g)).ravel())
+            vals.append(self.Wg.ravel())
+        if not rows:
+            return sp.csr_matrix((self.n, 3 * m))
+        coo = (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols)))
+        return sp.csr_matrix(coo, shape=(self.n, 3 * m))
+
+    # ---------------------------------------------------------------- the reduced system
+
+    def vinv(self, lam: float = 0.0) -> np.ndarray:
+        """(V + λ diag V)⁻¹ per point (m, 3, 3)."""
+        Vd = self.V.copy()
+        if lam > 0:
+            Vd[:, [0, 1, 2], [0, 1, 2]] *= 1.0 + lam
+        return inv3(Vd)
+
+    def _yt(self, Vinv: np.ndarray) -> np.ndarray:
+        """(W_e V⁻¹)ᵀ = V⁻¹ W_eᵀ per observation (k, 3, 6)."""
+        return np.matmul(Vinv[self.st.obs_point], self.WeT)
+
+    def reduced(self, lam: float, Vinv: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+        """(S, rhs): S = U + λ diag U − W V_λ⁻¹ Wᵀ as its upper triangle (CSR), rhs = gc − W V_λ⁻¹ gp."""
+        st = self.st
+        n, g, op = (st.n_img if st.eo else 0), st.n_glob, st.obs_point
+        u = np.matmul(Vinv, self.gp[:, :, None])  # (m, 3, 1)
+        blocks = np.zeros((len(st.block_row), 6, 6))
+        seg = self.Ueg.copy()
+        rhs_e = self.gc[: 6 * n].reshape(n, 6).copy()
+        if n:
+            blocks[st.diag_block] = self.Uee
+            if lam > 0:
+                d = np.arange(6)
+                blocks[st.diag_block[:, None], d, d] += lam * self.Uee[:, d, d]
+            YT = self._yt(Vinv)
+            self._pair_sums(YT, blocks)
+            for rows, loc, sg in _chunks(st.img_order, st.img_starts):
+                o = op[rows]
+                rhs_e[sg] -= seg_outer(self.WeT[rows], u[o], loc, len(sg))[:, :, 0]
+                if g:
+                    seg[sg] -= seg_outer(YT[rows], self.Wg[o], loc, len(sg))
+        Sgg = self.Ugg.copy()
+        rhs_g = self.gc[6 * n :].copy()
+        if g:
+            if lam > 0:
+                Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
+            Wf = self.Wg.reshape(-1, g)
+            Sgg -= Wf.T @ np.matmul(Vinv, self.Wg).reshape(-1, g)
+            rhs_g -= Wf.T @ u.ravel()
+        src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
+        S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
+        return S, np.concatenate([rhs_e.ravel(), rhs_g])
+
+    def _pair_sums(self, YT: np.ndarray, blocks: np.ndarray) -> None:
+        """blocks −= Σ over the point-sharing observation pairs (a, b) of each block of Y_a W_bᵀ."""
+        st = self.st
+        for q, loc, sg in _chunks(np.arange(len(st.pair_a)), st.pair_block_starts):
+            blocks[sg] -= seg_outer(YT[st.pair_a[q]], self.WeT[st.pair_b[q]], loc, len(sg))
+
+    def back(self, dc: np.ndarray, Vinv: np.ndarray) -> np.ndarray:
+        """Point steps dp (m, 3) = V_λ⁻¹ (gp − Wᵀ dc)."""
+        st = self.st
+        t = self.gp.copy()
+        n, g = (st.n_img if st.eo else 0), st.n_glob
+        if n:
+            dce = dc[: 6 * n].reshape(n, 1, 6)
+            oi = st.obs_image
+            for rows, loc, sg in _chunks(st.pt_order, st.pt_starts):
+                w = self.WeT[rows]  # (c, 3, 6): (W_eᵀ dc)_k = Σ_j WeT[k, :, j] dc[j]
+                t[sg] -= seg_outer(_t(w), _t(dce[oi[rows]]), loc, len(sg))[:, :, 0]
+        if g:
+            t -= (self.Wg.reshape(-1, g) @ dc[6 * n :]).reshape(-1, 3)
+        return np.matmul(Vinv, t[:, :, None])[:, :, 0]
+
+    # ---------------------------------------------------------------- covariance
+
+    def point_cofactors(self, Vinv: np.ndarray, Qcc: np.ndarray) -> np.ndarray:
+        """Q_pp = V⁻¹ + V⁻¹ W_pᵀ Qcc W_p V⁻¹ per point (m, 3, 3), from the Qcc blocks the point touches."""
+        st = self.st
+        out = Vinv.copy()
+        if Qcc.size == 0:
+            return out
+        n, g, op, oi = (st.n_img if st.eo else 0), st.n_glob, st.obs_point, st.obs_image
+        Yg = np.matmul(_t(self.Wg), Vinv) if g else None  # (m, g, 3)
+        if n:
+            YT = self._yt(Vinv)  # (k, 3, 6)
+            self._pair_cofactors(YT, Qcc, out)
+            if g:
+                Qeg = Qcc[: 6 * n, 6 * n :].reshape(n, 6, g)
+                t = np.zeros_like(out)
+                for rows, loc, sg in _chunks(st.pt_order, st.pt_starts):
+                    h = np.matmul(Qeg[oi[rows]], Yg[op[rows]])  # (c, 6, 3)
+                    t[sg] += seg_outer(_t(YT[rows]), h, loc, len(sg))
+                out += t + _t(t)
+        if g:
+            Qgg = np.ascontiguousarray(Qcc[6 * n :, 6 * n :])
+            out += np.matmul(_t(Yg), np.matmul(Qgg, Yg))
+        return out
+
+    def _pair_cofactors(self, YT: np.ndarray, Qcc: np.ndarray, out: np.ndarray) -> None:
+        """out += Σ over observation pairs of a point of Y_aᵀ Q[i_a, i_b] Y_b (+ its transpose when i_a < i_b)."""
+        st = self.st
+        oi = st.obs_image
+        if "pair_point_order" not in st.extra:
+            st.extra["pair_point_order"] = _groups(st.obs_point[st.pair_a], st.n_pt)
+        order, starts = st.extra["pair_point_order"]
+        d6 = np.arange(6)
+        for q, loc, sg in _chunks(order, starts, _CHUNK // 4):
+            a, b = st.pair_a[q], st.pair_b[q]
+            ia, ib = oi[a], oi[b]
+            Qab = Qcc[(6 * ia)[:, None, None] + d6[None, :, None], (6 * ib)[:, None, None] + d6[None, None, :]]
+            h = np.matmul(Qab, _t(YT[b]))  # (c, 6, 3)
+            t = np.matmul(YT[a], h)  # (c, 3, 3)
+            off = ia < ib
+            t[off] += _t(t[off])
+            out[sg] += seg_outer(t.reshape(len(t), 1, 9), np.ones((len(t), 1, 1)), loc, len(sg)).reshape(-1, 3, 3)

@@ -8,7 +8,10 @@ Per observation (image j, point i, camera of image j):
 
 Unknown increments: δC (3), δθ (3, right-multiplied rotation vector:
 R ← R · exp([δθ]×), so ∂p/∂δθ = [p]×), δX (3), δc, δx0, δy0, δb (APs).
-All arrays are vectorised over observations; the only loop is over cameras.
+All arrays are vectorised over observations; the only loop is over cameras
+(each has its own AP set). ``weighted_jacobian`` lays the weighted camera-side
+Jacobian out as a CSR matrix whose data array also serves as the per-observation
+blocks of the normal equations (no second copy).
 """
 
 from __future__ import annotations
@@ -16,11 +19,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from .block import Block
-from .rotation import skew
+from .linalg import CameraBlock
 
-__all__ = ["Prediction", "predict"]
+__all__ = ["Prediction", "predict", "ap_terms", "weighted_jacobian", "point_jacobian_csr"]
 
 
 @dataclass
@@ -36,48 +40,184 @@ class Prediction:
     d_ap: list | None = None  # per camera: (obs indices, (n_cam_obs, 2, n_ap))
 
 
+def _powers(t: np.ndarray, d: int) -> np.ndarray:
+    """t**0 .. t**d as (N, d + 1), by repeated products."""
+    out = np.empty((len(t), d + 1))
+    out[:, 0] = 1.0
+    for e in range(1, d + 1):
+        out[:, e] = out[:, e - 1] * t
+    return out
+
+
+def ap_terms(ap, values: np.ndarray, x: np.ndarray, y: np.ndarray, jacobian: bool = True):
+    """(jx, jy, Δ, ∂Δ/∂(x, y)) of an AP set at ideal coordinates x, y (same values as ``APSet`` gives).
+
+    jx, jy: (N, n) basis columns; Δ: (N, 2); ∂Δ/∂(x, y): (N, 2, 2) or None.
+    The monomials are formed once for all four.
+    """
+    d, n = ap.degree, ap.n
+    xp = _powers(x / ap.base, d)
+    yp = _powers(y / ap.base, d)
+    mono = (xp[:, :, None] * yp[:, None, :]).reshape(len(x), -1)
+    jx = mono @ ap.cx.reshape(n, -1).T
+    jy = mono @ ap.cy.reshape(n, -1).T
+    delta = np.column_stack([jx @ values, jy @ values])
+    if not jacobian:
+        return jx, jy, delta, None
+    k = np.arange(1, d + 1, dtype=float)
+    out = np.empty((len(x), 2, 2))
+    for row, coef in ((0, ap.cx), (1, ap.cy)):
+        a = np.tensordot(values, coef, axes=1)
+        dxi = np.zeros_like(a)
+        dxi[:-1, :] = a[1:, :] * k[:, None]
+        deta = np.zeros_like(a)
+        deta[:, :-1] = a[:, 1:] * k[None, :]
+        out[:, row, 0] = mono @ dxi.ravel() / ap.base
+        out[:, row, 1] = mono @ deta.ravel() / ap.base
+    return jx, jy, delta, out
+
+
 def predict(block: Block, jacobian: bool = False) -> Prediction:
     """Project every observation of the block; optionally with the Jacobian blocks."""
     oi, op = block.obs_image, block.obs_point
     cam_of_obs = block.obs_camera
     rk = block.R[oi]
     p = np.einsum("kji,kj->ki", rk, block.X[op] - block.C[oi])
-    c = np.array([cam.c for cam in block.cameras])[cam_of_obs]
-    pp = np.array([[cam.x0, cam.y0] for cam in block.cameras]).reshape(-1, 2)[cam_of_obs]
+    cams = block.cameras
+    c = np.array([cam.c for cam in cams])[cam_of_obs]
     inv_z = 1.0 / p[:, 2]
-    ideal = -c[:, None] * p[:, :2] * inv_z[:, None]
-    xy = pp + ideal
+    f = -c * inv_z
+    ideal = p[:, :2] * f[:, None]
+    xy = ideal + np.array([[cam.x0, cam.y0] for cam in cams]).reshape(-1, 2)[cam_of_obs]
     k = len(oi)
-    dmat = np.broadcast_to(np.eye(2), (k, 2, 2)).copy() if jacobian else None
+    dmat = None
     d_ap = [] if jacobian else None
-    for j, cam in enumerate(block.cameras):
+    for j, cam in enumerate(cams):
         if cam.ap.n == 0:
             if jacobian:
                 d_ap.append((np.zeros(0, np.int64), np.zeros((0, 2, 0))))
             continue
-        idx = np.flatnonzero(cam_of_obs == j)
-        jx, jy = cam.ap.columns(ideal[idx, 0], ideal[idx, 1])
-        xy[idx, 0] += jx @ cam.ap_values
-        xy[idx, 1] += jy @ cam.ap_values
+        idx = np.flatnonzero(cam_of_obs == j) if len(cams) > 1 else np.arange(k)
+        jx, jy, delta, dd = ap_terms(cam.ap, cam.ap_values, ideal[idx, 0], ideal[idx, 1], jacobian)
+        xy[idx] += delta
         if jacobian:
-            dmat[idx] += cam.ap.delta_jacobian(ideal[idx, 0], ideal[idx, 1], cam.ap_values)
+            if dmat is None:
+                dmat = np.zeros((k, 2, 2))
+            dmat[idx] = dd
             d_ap.append((idx, np.stack([jx, jy], axis=1)))
     pred = Prediction(xy=xy, p_cam=p, ideal=ideal)
     if not jacobian:
         return pred
-    # ∂(ξ, η)/∂p
-    dip = np.zeros((k, 2, 3))
-    f = -c * inv_z
-    dip[:, 0, 0] = f
-    dip[:, 1, 1] = f
-    dip[:, 0, 2] = -f * p[:, 0] * inv_z
-    dip[:, 1, 2] = -f * p[:, 1] * inv_z
-    m = dmat @ dip
-    d_point = m @ rk.transpose(0, 2, 1)
-    d_eo = np.concatenate([-d_point, m @ skew(p)], axis=2)
+    # ∂(ξ, η)/∂p = f [[1, 0, -p_x/p_z], [0, 1, -p_y/p_z]], then through (I + ∂Δ/∂(ξ, η))
+    m = np.zeros((k, 2, 3))
+    m[:, 0, 0] = f
+    m[:, 1, 1] = f
+    m[:, 0, 2] = -ideal[:, 0] * inv_z
+    m[:, 1, 2] = -ideal[:, 1] * inv_z
+    if dmat is not None:
+        m += np.matmul(dmat, m)
+    d_point = np.matmul(m, rk.transpose(0, 2, 1))
+    d_eo = np.empty((k, 2, 6))
+    d_eo[:, :, :3] = -d_point
+    d_eo[:, :, 3:] = np.cross(m, p[:, None, :])  # row · [p]× = row × p
     d_io = np.zeros((k, 2, 3))
-    d_io[:, :, 0] = np.einsum("kab,kb->ka", dmat, ideal / c[:, None])
+    d_io[:, :, 0] = ideal / c[:, None]
+    if dmat is not None:
+        d_io[:, :, 0] += np.einsum("kab,kb->ka", dmat, d_io[:, :, 0])
     d_io[:, 0, 1] = 1.0
     d_io[:, 1, 2] = 1.0
     pred.d_eo, pred.d_point, pred.d_io, pred.d_ap = d_eo, d_point, d_io, d_ap
     return pred
+
+
+def _camera_columns(block: Block, io_offset, ap_offset, ne: int):
+    """Per camera: (first camera-wide column, refine IO?, n APs refined), or None when it has none."""
+    out = []
+    for j, cam in enumerate(block.cameras):
+        io = io_offset[j] >= 0
+        n_ap = cam.ap.n if ap_offset[j] >= 0 else 0
+        if not io and not n_ap:
+            out.append(None)
+            continue
+        first = io_offset[j] if io else ap_offset[j]
+        out.append((int(first) - ne, bool(io), int(n_ap)))
+    return out
+
+
+def weighted_jacobian(pred: Prediction, block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndarray, n_cols: int):
+    """The weighted camera-side Jacobian Jc (CSR, 2 rows per observation) and its blocks.
+
+    Returns (Jc, A, cams): A (k, 2, 6) the exterior-orientation block (or None),
+    cams the ``CameraBlock`` of every camera with camera-wide unknowns. When all
+    observations carry the same number of camera-wide unknowns, A and the
+    camera blocks are views into Jc.data.
+    """
+    k = block.n_obs
+    ne = 6 * block.n_images if eo else 0
+    cols = _camera_columns(block, io_offset, ap_offset, ne)
+    cam_of_obs = block.obs_camera
+    g_cam = np.array([0 if c is None else 3 * c[1] + c[2] for c in cols], np.int64)
+    g_obs = g_cam[cam_of_obs]
+    e6 = 6 if eo else 0
+    d_ap = {j: dap for j, (idx, dap) in enumerate(pred.d_ap) if dap.size}
+    uniform = bool(np.all(g_obs == g_obs[0])) if k else True
+    L = e6 + (int(g_obs[0]) if k else 0)
+    idx_t = np.int32 if max(2 * k * L, n_cols) < 2**31 - 1 else np.int64
+    if uniform:
+        data = np.empty((k, 2, L))
+        indices = np.empty((k, 2, L), idx_t)
+        indptr = np.arange(0, 2 * k * L + 1, L, dtype=idx_t) if L else np.zeros(2 * k + 1, idx_t)
+    else:
+        row_len = np.repeat(e6 + g_obs, 2)
+        indptr = np.concatenate([[0], np.cumsum(row_len)]).astype(idx_t)
+        data = np.empty(int(indptr[-1]))
+        indices = np.empty(int(indptr[-1]), idx_t)
+    A = None
+    if eo:
+        if uniform:
+            A = data[:, :, :6]
+            np.multiply(pred.d_eo, w_obs[:, :, None], out=A)
+            indices[:, :, :6] = 6 * block.obs_image[:, None, None] + np.arange(6)
+        else:
+            A = pred.d_eo * w_obs[:, :, None]
+            pos = indptr[:-1].reshape(k, 2)[:, :, None] + np.arange(6)
+            data[pos] = A
+            indices[pos] = 6 * block.obs_image[:, None, None] + np.arange(6)
+    cams = []
+    for j, c in enumerate(cols):
+        if c is None:
+            continue
+        first, io, n_ap = c
+        obs = np.flatnonzero(cam_of_obs == j) if len(cols) > 1 else np.arange(k)
+        if obs.size == 0:
+            continue
+        g = 3 * io + n_ap
+        parts = ([pred.d_io[obs]] if io else []) + ([d_ap[j]] if n_ap else [])
+        J = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=2)
+        J = J * w_obs[obs][:, :, None]
+        col_idx = ne + first + np.arange(g)
+        if uniform:
+            sl = slice(e6, e6 + g)
+            if len(obs) == k:
+                data[:, :, sl] = J
+                indices[:, :, sl] = col_idx
+                J = data[:, :, sl]
+            else:
+                data[obs, :, sl] = J
+                indices[obs, :, sl] = col_idx
+        else:
+            pos = indptr[:-1].reshape(k, 2)[obs][:, :, None] + e6 + np.arange(g)
+            data[pos] = J
+            indices[pos] = col_idx
+        cams.append(CameraBlock(obs, first, J))
+    Jc = sp.csr_matrix((data.ravel(), indices.ravel(), indptr), shape=(2 * k, n_cols))
+    return Jc, A, cams
+
+
+def point_jacobian_csr(B: np.ndarray, obs_point: np.ndarray, n_points: int) -> sp.csr_matrix:
+    """The weighted point Jacobian Jp (2 rows per observation, 3 columns per point) from B (k, 2, 3)."""
+    k = len(B)
+    idx_t = np.int32 if 3 * n_points < 2**31 - 1 else np.int64
+    indices = np.broadcast_to((3 * obs_point)[:, None, None] + np.arange(3), (k, 2, 3)).astype(idx_t).ravel()
+    indptr = np.arange(0, 6 * k + 1, 3, dtype=idx_t)
+    return sp.csr_matrix((B.ravel(), indices, indptr), shape=(2 * k, 3 * n_points))
