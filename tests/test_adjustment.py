@@ -148,7 +148,18 @@ def test_agrees_with_scipy_least_squares():
         return ((predict(b).xy - b.obs_xy) / b.obs_sigma).ravel()
 
     q0 = np.zeros(6 * n + free.sum() + nap)
-    ls = least_squares(fun, q0, jac="3-point", method="trf", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    # Independent Jacobian: 4th-order central differences (steps: 1 mm, 1 µrad, 1 nm on the APs).
+    steps = np.concatenate([np.full(3 * n, 1e-3), np.full(3 * n, 1e-6), np.full(free.sum(), 1e-3), np.full(nap, 1e-6)])
+
+    def jac(q):
+        cols = []
+        for i, h in enumerate(steps):
+            e = np.zeros_like(q)
+            e[i] = h
+            cols.append((-fun(q + 2 * e) + 8 * fun(q + e) - 8 * fun(q - e) + fun(q - 2 * e)) / (12 * h))
+        return np.column_stack(cols)
+
+    ls = least_squares(fun, q0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
     ref = unpack(ls.x)
     span = np.ptp(ref.X, axis=0).max()
     assert np.max(np.abs(res.block.X - ref.X)) / span < 1e-8
