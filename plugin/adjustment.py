@@ -25,7 +25,7 @@ from .block import Block
 from .datum import check_datum, describe_datum
 from .errors import OptionsError, RankDeficientError
 from .linalg import BlockSchur, cached_structure, factor, point_blocks, rank_check, structured
-from .model import point_jacobian_csr, predict, weighted_jacobian
+from .model import jacobian_blocks, point_jacobian_cached, point_jacobian_csr, predict, weighted_jacobian
 from .rotation import exp_so3
 
 __all__ = ["AdjustOptions", "AdjustmentResult", "Layout", "adjust", "linearise", "TERMINATION_MESSAGES"]
@@ -179,19 +179,28 @@ def _normal(block: Block, lay: Layout, w) -> _Normal:
     In the block-structured form ``W`` is built only at the end of ``adjust``.
     """
     w_obs, w_ctl, w_pri = w
-    pred = predict(block, jacobian=True)
-    r = (pred.xy - block.obs_xy) * w_obs
     eo = lay.eo_offset >= 0
     free = lay.free_point
     op, m = block.obs_point, block.n_points
-    Jc, A, cams = weighted_jacobian(pred, block, eo, lay.io_offset, lay.ap_offset, w_obs, lay.n)
-    B = pred.d_point
-    B *= w_obs[:, :, None] * free[op][:, None, :]
-    del pred
-    Jp = point_jacobian_csr(B, op, m)
     n_glob = lay.n - 6 * block.n_images * eo
-    if structured(n_glob, m):
-        bs = BlockSchur(cached_structure(block.obs_image, op, block.n_images, m, n_glob, eo), A, B, cams, r)
+    st = cached_structure(block.obs_image, op, block.n_images, m, n_glob, eo) if structured(n_glob, m) else None
+    blocks = None
+    if st is not None:
+        blocks = jacobian_blocks(block, eo, lay.io_offset, lay.ap_offset, w_obs, lay.n, st.extra)
+    if blocks is not None:
+        r, Jc, A, cams, B = blocks
+        B *= free[op][:, None, :]
+        Jp = point_jacobian_cached(B, op, m, st.extra)
+    else:
+        pred = predict(block, jacobian=True)
+        r = (pred.xy - block.obs_xy) * w_obs
+        Jc, A, cams = weighted_jacobian(pred, block, eo, lay.io_offset, lay.ap_offset, w_obs, lay.n)
+        B = pred.d_point
+        B *= w_obs[:, :, None] * free[op][:, None, :]
+        del pred
+        Jp = point_jacobian_csr(B, op, m)
+    if st is not None:
+        bs = BlockSchur(st, A, B, cams, r)
         U, W, V, gc, gp = None, None, bs.V, bs.gc, bs.gp
     else:
         bs = None
@@ -235,11 +244,16 @@ def _solve(ne: _Normal, lam: float, method: str):
     """One damped Gauss-Newton step (δc, δp) by the Schur complement on points.
 
     Block-structured when ``ne.parts`` is there, else generic sparse products.
-    A step whose predicted cost reduction (δᵀg, a lower bound for any damping)
-    is below the rounding level of the cost is returned as zero: at the
-    solution no damping can make it reduce the cost, and the caller's step
-    test then stops instead of raising the damping (one factorisation each).
+    Zero steps at the minimum (the caller's step test then stops instead of
+    raising the damping, one factorisation per try): when the predicted cost
+    reduction δᵀg (a lower bound for any damping) is at the rounding level of
+    the cost, and when a step of the same normal equations with a predicted
+    reduction below the noise of the cost evaluation (1e-10 relative) was
+    just rejected.
     """
+    last = getattr(ne, "last_step", None)
+    if last is not None and lam > last[0] and last[1] <= 1e-10 * ne.cost:
+        return np.zeros_like(ne.gc), np.zeros_like(ne.gp), None, None, None
     bs = getattr(ne, "parts", None)
     S = fac = None
     if bs is not None:
@@ -262,8 +276,9 @@ def _solve(ne: _Normal, lam: float, method: str):
             fac = factor(S, method)
             dc = fac.solve(ne.gc - ne.W @ dp.ravel())
             dp = np.einsum("pab,pb->pa", Vinv, ne.gp - (ne.W.T @ dc).reshape(-1, 3))
-    rounding = 1e-13  # relative rounding level of the cost (a sum of up to millions of squares)
-    if float(dc @ ne.gc) + float(np.sum(dp * ne.gp)) <= rounding * ne.cost:
+    pred = float(dc @ ne.gc) + float(np.sum(dp * ne.gp))
+    ne.last_step = (lam, pred)
+    if pred <= 4 * np.finfo(float).eps * ne.cost:  # the rounding level of a pairwise sum of squares
         dc, dp = np.zeros_like(dc), np.zeros_like(dp)
     return dc, dp, S, fac, Vinv
 

@@ -313,6 +313,23 @@ class SchurStructure:
     symbolic: object = None  # CHOLMOD analysis of the pattern (set by ``factor``)
     symbolic_n: int = -1
     extra: dict = field(default_factory=dict)
+    _obs_chunks: list | None = None
+
+    def obs_chunks(self) -> list:
+        """Contiguous observation ranges with their images and points compacted.
+
+        Each entry: (rows slice, images, local image of each row, points, local point of each row);
+        segment sums in observation order need no gather.
+        """
+        if self._obs_chunks is None:
+            out = []
+            for a in range(0, len(self.obs_image), _CHUNK):
+                sl = slice(a, min(len(self.obs_image), a + _CHUNK))
+                ui, ii = np.unique(self.obs_image[sl], return_inverse=True)
+                up, ip = np.unique(self.obs_point[sl], return_inverse=True)
+                out.append((sl, ui, ii, up, ip))
+            self._obs_chunks = out
+        return self._obs_chunks
 
     @property
     def n(self) -> int:
@@ -498,14 +515,18 @@ def _chunks(order: np.ndarray, starts: np.ndarray, chunk: int = _CHUNK):
 def seg_outer(X: np.ndarray, Y: np.ndarray, seg: np.ndarray, n_seg: int) -> np.ndarray:
     """Σ over the rows k with seg[k] = s of X_kᵀ Y_k: X (c, R, a), Y (c, R, b) → (n_seg, a, b).
 
-    One sparse × dense product (scipy's compiled kernel), much faster than a
-    batched matmul followed by a segment reduction.
+    One sparse × dense product (scipy's compiled kernel on 32-bit indices), much
+    faster than a batched matmul followed by a segment reduction.
     """
     c, R, a = X.shape
     b = Y.shape[2]
-    X = np.ascontiguousarray(X)
-    idx = np.broadcast_to((a * seg)[:, None, None] + np.arange(a), (c, R, a))
-    E = sp.csr_matrix((X.ravel(), idx.ravel(), np.arange(0, c * R * a + 1, a)), shape=(c * R, a * n_seg))
+    it = np.int32 if a * n_seg < 2**31 - 1 and c * R * a < 2**31 - 1 else np.int64
+    idx = np.empty((c, R, a), it)
+    idx[...] = (a * seg).astype(it)[:, None, None] + np.arange(a, dtype=it)
+    E = sp.csr_matrix(
+        (np.ascontiguousarray(X).ravel(), idx.ravel(), np.arange(0, c * R * a + 1, a, dtype=it)),
+        shape=(c * R, a * n_seg),
+    )
     return (E.T @ np.ascontiguousarray(Y).reshape(c * R, b)).reshape(n_seg, a, b)
 
 
@@ -516,54 +537,49 @@ class BlockSchur:
     coordinates), cams: the camera-wide blocks, r (k, 2): weighted residuals.
     Normal blocks: U_ee (n, 6, 6), U_eg (n, 6, g), U_gg (g, g), W_eᵀ (k, 3, 6) =
     BᵀA per observation, W_g (m, 3, g) = Σ BᵀJ_g per point, V (m, 3, 3),
-    gradients gc = −Jcᵀr and gp = −Jpᵀr. Callers may add pseudo-observations
-    to U_ee, gc, V and gp before ``reduced``.
+    gradients gc = −Jcᵀr and gp = −Jpᵀr. All sums run once over the
+    observations in their own order (``SchurStructure.obs_chunks``). Callers may
+    add pseudo-observations to U_ee, gc, V and gp before ``reduced``.
     """
 
     def __init__(self, st: SchurStructure, A, B: np.ndarray, cams: list[CameraBlock], r: np.ndarray):
         self.st, self.cams = st, cams
         n, m, g = (st.n_img if st.eo else 0), st.n_pt, st.n_glob
-        self.Uee = np.zeros((n, 6, 6))
-        self.Ueg = np.zeros((n, 6, g))
+        k = len(B)
         self.Ugg = np.zeros((g, g))
-        self.Wg = np.zeros((m, 3, g))
-        gce, gcg = np.zeros((n, 6)), np.zeros(g)
+        pv = np.zeros((m, 3, 4 + g))  # [V | −gp | W_g] per point
+        ue = np.zeros((n, 6, 7 + g))  # [U_ee | −gc_e | U_eg] per image
+        gcg = np.zeros(g)
+        self.WeT = np.empty((k, 3, 6)) if n else np.zeros((k, 3, 0))
         r3 = r[:, :, None]
-        pv = np.zeros((m, 3, 4))  # [V | −gp] per point
-        for rows, loc, sg in _chunks(st.pt_order, st.pt_starts):
-            Bc = B[rows]
-            pv[sg] += seg_outer(Bc, np.concatenate([Bc, r3[rows]], axis=2), loc, len(sg))
+        for sl, ui, ii, up, ip in st.obs_chunks():
+            Jg = self._camera_rows(sl, k)
+            Bc, rc = np.ascontiguousarray(B[sl]), r3[sl]
+            pv[up] += seg_outer(Bc, np.concatenate([Bc, rc, Jg], axis=2), ip, len(up))
+            if g:
+                Jf = Jg.reshape(-1, g)
+                self.Ugg += Jf.T @ Jf
+                gcg += Jf.T @ rc.ravel()
+            if n:
+                Ac = np.ascontiguousarray(A[sl])
+                ue[ui] += seg_outer(Ac, np.concatenate([Ac, rc, Jg], axis=2), ii, len(ui))
+                self.WeT[sl] = np.matmul(_t(Bc), Ac)
         self.V, self.gp = np.ascontiguousarray(pv[:, :, :3]), -pv[:, :, 3]
-        self.WeT = np.empty((len(B), 3, 6)) if n else np.zeros((len(B), 3, 0))
-        if n:
-            ue = np.zeros((n, 6, 7))  # [U_ee | −gc_e] per image
-            for rows, loc, sg in _chunks(st.img_order, st.img_starts):
-                Ac = np.ascontiguousarray(A[rows])
-                ue[sg] += seg_outer(Ac, np.concatenate([Ac, r3[rows]], axis=2), loc, len(sg))
-                self.WeT[rows] = np.matmul(_t(B[rows]), Ac)
-            self.Uee, gce = np.ascontiguousarray(ue[:, :, :6]), ue[:, :, 6]
-        for cb in cams:
-            gcg[cb.col : cb.col + cb.g] = self._camera_parts(cb, A if n else None, B, r)
-        self.gc = np.concatenate([-gce.ravel(), -gcg])
+        self.Wg = np.ascontiguousarray(pv[:, :, 4:])
+        del pv
+        self.Uee, self.Ueg = np.ascontiguousarray(ue[:, :, :6]), np.ascontiguousarray(ue[:, :, 7:])
+        self.gc = np.concatenate([-ue[:, :, 6].ravel(), -gcg])
 
-    def _camera_parts(self, cb: CameraBlock, A, B: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """U_gg, U_eg and W_g of one camera's unknowns; returns its Jᵀr."""
-        st = self.st
-        sl = slice(cb.col, cb.col + cb.g)
-        jr = np.zeros(cb.g)
-        order, starts = _groups(st.obs_image[cb.obs], st.n_img)
-        for rows, loc, sg in _chunks(order, starts):
-            J = np.ascontiguousarray(cb.J[rows])
-            obs = cb.obs[rows]
-            Jf = J.reshape(-1, cb.g)
-            self.Ugg[sl, sl] += Jf.T @ Jf
-            jr += Jf.T @ r[obs].ravel()
-            if A is not None:
-                self.Ueg[sg, :, sl] += seg_outer(A[obs], J, loc, len(sg))
-        order, starts = _groups(st.obs_point[cb.obs], st.n_pt)
-        for rows, loc, sg in _chunks(order, starts):
-            self.Wg[sg, :, sl] += seg_outer(B[cb.obs[rows]], cb.J[rows], loc, len(sg))
-        return jr
+    def _camera_rows(self, sl: slice, k: int) -> np.ndarray:
+        """The camera-wide Jacobian of the observations ``sl`` as (c, 2, g) (zero where a camera has none)."""
+        g = self.st.n_glob
+        if len(self.cams) == 1 and self.cams[0].g == g and len(self.cams[0].obs) == k:
+            return np.ascontiguousarray(self.cams[0].J[sl])
+        out = np.zeros((sl.stop - sl.start, 2, g))
+        for cb in self.cams:
+            lo, hi = np.searchsorted(cb.obs, [sl.start, sl.stop])
+            out[cb.obs[lo:hi] - sl.start, :, cb.col : cb.col + cb.g] = cb.J[lo:hi]
+        return out
 
     # ---------------------------------------------------------------- sizes and sparse forms
 
@@ -651,11 +667,12 @@ class BlockSchur:
                 blocks[st.diag_block[:, None], d, d] += lam * self.Uee[:, d, d]
             YT = self._yt(Vinv)
             self._pair_sums(YT, blocks)
-            for rows, loc, sg in _chunks(st.img_order, st.img_starts):
-                o = op[rows]
-                rhs_e[sg] -= seg_outer(self.WeT[rows], u[o], loc, len(sg))[:, :, 0]
-                if g:
-                    seg[sg] -= seg_outer(YT[rows], self.Wg[o], loc, len(sg))
+            gw = np.concatenate([self.gp[:, :, None], self.Wg], axis=2)  # (m, 3, 1 + g)
+            for sl, ui, ii, _, _ in st.obs_chunks():
+                # W_e V⁻¹ gp = Y gp and W_e V⁻¹ W_g = Y W_g: one product
+                t = seg_outer(YT[sl], gw[op[sl]], ii, len(ui))
+                rhs_e[ui] -= t[:, :, 0]
+                seg[ui] -= t[:, :, 1:]
         Sgg = self.Ugg.copy()
         rhs_g = self.gc[6 * n :].copy()
         if g:
@@ -680,11 +697,10 @@ class BlockSchur:
         t = self.gp.copy()
         n, g = (st.n_img if st.eo else 0), st.n_glob
         if n:
-            dce = dc[: 6 * n].reshape(n, 1, 6)
+            dce = dc[: 6 * n].reshape(n, 6, 1)
             oi = st.obs_image
-            for rows, loc, sg in _chunks(st.pt_order, st.pt_starts):
-                w = self.WeT[rows]  # (c, 3, 6): (W_eᵀ dc)_k = Σ_j WeT[k, :, j] dc[j]
-                t[sg] -= seg_outer(_t(w), _t(dce[oi[rows]]), loc, len(sg))[:, :, 0]
+            for sl, _, _, up, ip in st.obs_chunks():
+                t[up] -= seg_outer(_t(self.WeT[sl]), dce[oi[sl]], ip, len(up))[:, :, 0]
         if g:
             t -= (self.Wg.reshape(-1, g) @ dc[6 * n :]).reshape(-1, 3)
         return np.matmul(Vinv, t[:, :, None])[:, :, 0]
@@ -705,9 +721,9 @@ class BlockSchur:
             if g:
                 Qeg = Qcc[: 6 * n, 6 * n :].reshape(n, 6, g)
                 t = np.zeros_like(out)
-                for rows, loc, sg in _chunks(st.pt_order, st.pt_starts):
-                    h = np.matmul(Qeg[oi[rows]], Yg[op[rows]])  # (c, 6, 3)
-                    t[sg] += seg_outer(_t(YT[rows]), h, loc, len(sg))
+                for sl, _, _, up, ip in st.obs_chunks():
+                    h = np.matmul(Qeg[oi[sl]], Yg[op[sl]])  # (c, 6, 3)
+                    t[up] += seg_outer(_t(YT[sl]), h, ip, len(up))
                 out += t + _t(t)
         if g:
             Qgg = np.ascontiguousarray(Qcc[6 * n :, 6 * n :])

@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from .block import Block
 from .linalg import CameraBlock
 
-__all__ = ["Prediction", "predict", "ap_terms", "weighted_jacobian", "point_jacobian_csr"]
+__all__ = ["Prediction", "predict", "ap_terms", "weighted_jacobian", "point_jacobian_csr", "jacobian_blocks"]
 
 
 @dataclass
@@ -49,81 +49,128 @@ def _powers(t: np.ndarray, d: int) -> np.ndarray:
     return out
 
 
-def ap_terms(ap, values: np.ndarray, x: np.ndarray, y: np.ndarray, jacobian: bool = True):
-    """(jx, jy, Δ, ∂Δ/∂(x, y)) of an AP set at ideal coordinates x, y (same values as ``APSet`` gives).
+def _tall(M: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """M (N × D) @ C (D × q) as (Cᵀ Mᵀ)ᵀ: OpenBLAS threads the tall-skinny form badly (10× slower here)."""
+    return (C.T @ M.T).T
 
-    jx, jy: (N, n) basis columns; Δ: (N, 2); ∂Δ/∂(x, y): (N, 2, 2) or None.
-    The monomials are formed once for all four.
-    """
-    d, n = ap.degree, ap.n
+
+def _monomials(ap, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    d = ap.degree
     xp = _powers(x / ap.base, d)
     yp = _powers(y / ap.base, d)
-    mono = (xp[:, :, None] * yp[:, None, :]).reshape(len(x), -1)
-    jx = mono @ ap.cx.reshape(n, -1).T
-    jy = mono @ ap.cy.reshape(n, -1).T
-    delta = np.column_stack([jx @ values, jy @ values])
-    if not jacobian:
-        return jx, jy, delta, None
+    return (xp[:, :, None] * yp[:, None, :]).reshape(len(x), -1)
+
+
+def ap_delta(ap, values: np.ndarray, mono: np.ndarray, jacobian: bool):
+    """Δ (N, 2) and, with ``jacobian``, ∂Δ/∂(x, y) (N, 2, 2) from the monomials (same values as ``APSet``)."""
+    d = ap.degree
     k = np.arange(1, d + 1, dtype=float)
-    out = np.empty((len(x), 2, 2))
-    for row, coef in ((0, ap.cx), (1, ap.cy)):
+    cols = []
+    for coef in (ap.cx, ap.cy):
         a = np.tensordot(values, coef, axes=1)
-        dxi = np.zeros_like(a)
-        dxi[:-1, :] = a[1:, :] * k[:, None]
-        deta = np.zeros_like(a)
-        deta[:, :-1] = a[:, 1:] * k[None, :]
-        out[:, row, 0] = mono @ dxi.ravel() / ap.base
-        out[:, row, 1] = mono @ deta.ravel() / ap.base
-    return jx, jy, delta, out
+        cols.append(a.ravel())
+        if jacobian:
+            dxi = np.zeros_like(a)
+            dxi[:-1, :] = a[1:, :] * k[:, None]
+            deta = np.zeros_like(a)
+            deta[:, :-1] = a[:, 1:] * k[None, :]
+            cols += [dxi.ravel() / ap.base, deta.ravel() / ap.base]
+    v = _tall(mono, np.stack(cols, axis=1))
+    if not jacobian:
+        return np.ascontiguousarray(v), None
+    dd = np.empty((len(mono), 2, 2))
+    dd[:, 0, 0], dd[:, 0, 1], dd[:, 1, 0], dd[:, 1, 1] = v[:, 1], v[:, 2], v[:, 4], v[:, 5]
+    return np.column_stack([v[:, 0], v[:, 3]]), dd
 
 
-def predict(block: Block, jacobian: bool = False) -> Prediction:
-    """Project every observation of the block; optionally with the Jacobian blocks."""
+def ap_columns(ap, mono: np.ndarray) -> np.ndarray:
+    """Basis columns (N, 2, n): ∂Δx/∂b_k in row 0, ∂Δy/∂b_k in row 1."""
+    n = ap.n
+    C2 = np.concatenate([ap.cx.reshape(n, -1), ap.cy.reshape(n, -1)]).T  # (D, 2n)
+    return _tall(mono, C2).reshape(len(mono), 2, n)
+
+
+def ap_terms(ap, values: np.ndarray, x: np.ndarray, y: np.ndarray, jacobian: bool = True):
+    """(jx, jy, Δ, ∂Δ/∂(x, y)) of an AP set at ideal coordinates x, y (same values as ``APSet`` gives)."""
+    mono = _monomials(ap, x, y)
+    delta, dd = ap_delta(ap, values, mono, jacobian)
+    cols = ap_columns(ap, mono)
+    return cols[:, 0], cols[:, 1], delta, dd
+
+
+def _project(block: Block):
+    """(R_iᵀ per observation, p, c per observation, 1/p_z, f = -c/p_z, ideal, xy without APs)."""
     oi, op = block.obs_image, block.obs_point
+    cams = block.cameras
     cam_of_obs = block.obs_camera
     rk = block.R[oi]
-    p = np.einsum("kji,kj->ki", rk, block.X[op] - block.C[oi])
-    cams = block.cameras
+    p = np.einsum("kji,kj->ki", rk, block.X[op] - block.C[oi])  # the original expression (same rounding)
+    RT = np.swapaxes(rk, 1, 2)
     c = np.array([cam.c for cam in cams])[cam_of_obs]
     inv_z = 1.0 / p[:, 2]
     f = -c * inv_z
-    ideal = p[:, :2] * f[:, None]
+    ideal = -c[:, None] * p[:, :2] * inv_z[:, None]
     xy = ideal + np.array([[cam.x0, cam.y0] for cam in cams]).reshape(-1, 2)[cam_of_obs]
-    k = len(oi)
-    dmat = None
-    d_ap = [] if jacobian else None
-    for j, cam in enumerate(cams):
-        if cam.ap.n == 0:
-            if jacobian:
-                d_ap.append((np.zeros(0, np.int64), np.zeros((0, 2, 0))))
-            continue
-        idx = np.flatnonzero(cam_of_obs == j) if len(cams) > 1 else np.arange(k)
-        jx, jy, delta, dd = ap_terms(cam.ap, cam.ap_values, ideal[idx, 0], ideal[idx, 1], jacobian)
-        xy[idx] += delta
-        if jacobian:
-            if dmat is None:
-                dmat = np.zeros((k, 2, 2))
-            dmat[idx] = dd
-            d_ap.append((idx, np.stack([jx, jy], axis=1)))
-    pred = Prediction(xy=xy, p_cam=p, ideal=ideal)
-    if not jacobian:
-        return pred
-    # ∂(ξ, η)/∂p = f [[1, 0, -p_x/p_z], [0, 1, -p_y/p_z]], then through (I + ∂Δ/∂(ξ, η))
-    m = np.zeros((k, 2, 3))
+    return RT, p, c, inv_z, f, ideal, xy
+
+
+def _cam_rows(block: Block, j: int):
+    """Observation rows of camera j (a slice when the block has one camera)."""
+    return np.flatnonzero(block.obs_camera == j) if len(block.cameras) > 1 else slice(None)
+
+
+def _d_ideal(f, inv_z, ideal, dd) -> np.ndarray:
+    """∂(measured)/∂p (k, 2, 3) = (I + ∂Δ/∂(ξ, η)) · f [[1, 0, -p_x/p_z], [0, 1, -p_y/p_z]]."""
+    m = np.zeros((len(f), 2, 3))
     m[:, 0, 0] = f
     m[:, 1, 1] = f
     m[:, 0, 2] = -ideal[:, 0] * inv_z
     m[:, 1, 2] = -ideal[:, 1] * inv_z
-    if dmat is not None:
-        m += np.matmul(dmat, m)
-    d_point = np.matmul(m, rk.transpose(0, 2, 1))
+    if dd is not None:
+        m += np.matmul(dd, m)
+    return m
+
+
+def _rot_part(m: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """out = m · [p]× row by row (row × p), the rotation columns of the EO Jacobian."""
+    px, py, pz = p[:, None, 0], p[:, None, 1], p[:, None, 2]
+    out[..., 0] = m[..., 1] * pz - m[..., 2] * py
+    out[..., 1] = m[..., 2] * px - m[..., 0] * pz
+    out[..., 2] = m[..., 0] * py - m[..., 1] * px
+
+
+def predict(block: Block, jacobian: bool = False) -> Prediction:
+    """Project every observation of the block; optionally with the Jacobian blocks."""
+    RT, p, c, inv_z, f, ideal, xy = _project(block)
+    k = block.n_obs
+    dd = None
+    d_ap = [] if jacobian else None
+    for j, cam in enumerate(block.cameras):
+        if cam.ap.n == 0:
+            if jacobian:
+                d_ap.append((np.zeros(0, np.int64), np.zeros((0, 2, 0))))
+            continue
+        idx = _cam_rows(block, j)
+        mono = _monomials(cam.ap, ideal[idx, 0], ideal[idx, 1])
+        delta, ddj = ap_delta(cam.ap, cam.ap_values, mono, jacobian)
+        xy[idx] += delta
+        if jacobian:
+            if dd is None:
+                dd = np.zeros((k, 2, 2))
+            dd[idx] = ddj
+            d_ap.append((np.arange(k)[idx], ap_columns(cam.ap, mono)))
+    pred = Prediction(xy=xy, p_cam=p, ideal=ideal)
+    if not jacobian:
+        return pred
+    m = _d_ideal(f, inv_z, ideal, dd)
+    d_point = np.matmul(m, RT)
     d_eo = np.empty((k, 2, 6))
     d_eo[:, :, :3] = -d_point
-    d_eo[:, :, 3:] = np.cross(m, p[:, None, :])  # row · [p]× = row × p
+    _rot_part(m, p, d_eo[:, :, 3:])
     d_io = np.zeros((k, 2, 3))
     d_io[:, :, 0] = ideal / c[:, None]
-    if dmat is not None:
-        d_io[:, :, 0] += np.einsum("kab,kb->ka", dmat, d_io[:, :, 0])
+    if dd is not None:
+        d_io[:, :, 0] += np.einsum("kab,kb->ka", dd, d_io[:, :, 0])
     d_io[:, 0, 1] = 1.0
     d_io[:, 1, 2] = 1.0
     pred.d_eo, pred.d_point, pred.d_io, pred.d_ap = d_eo, d_point, d_io, d_ap
@@ -221,3 +268,85 @@ def point_jacobian_csr(B: np.ndarray, obs_point: np.ndarray, n_points: int) -> s
     indices = np.broadcast_to((3 * obs_point)[:, None, None] + np.arange(3), (k, 2, 3)).astype(idx_t).ravel()
     indptr = np.arange(0, 6 * k + 1, 3, dtype=idx_t)
     return sp.csr_matrix((B.ravel(), indices, indptr), shape=(2 * k, 3 * n_points))
+
+
+def _uniform_columns(block: Block, io_offset, ap_offset, ne: int):
+    """(first column, IO refined, n APs) shared by every observation, or None when cameras differ."""
+    cols = _camera_columns(block, io_offset, ap_offset, ne)
+    used = {cols[j] for j in np.unique(block.image_camera)} if block.n_images else set()
+    if len(used) != 1:
+        return None
+    col = used.pop()
+    return (0, False, 0) if col is None else col
+
+
+def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndarray, n_cols: int, cache: dict):
+    """Weighted residuals and Jacobian written straight into the CSR buffers (no intermediate copies).
+
+    Returns (r, Jc, A, cams, B) as ``weighted_jacobian`` plus r (k, 2) and B (k, 2, 3);
+    None when the cameras' unknown columns differ (use ``predict`` + ``weighted_jacobian``).
+    ``cache`` keeps the constant index arrays of Jc and Jp between iterations.
+    """
+    ne = 6 * block.n_images if eo else 0
+    col = _uniform_columns(block, io_offset, ap_offset, ne)
+    if col is None or (len(block.cameras) > 1 and col[2]):
+        return None
+    first, io, n_ap = col
+    k, e6, g = block.n_obs, (6 if eo else 0), 3 * io + n_ap
+    L = e6 + g
+    oi = block.obs_image
+    RT, p, c, inv_z, f, ideal, xy = _project(block)
+    data = np.empty((k, 2, L))
+    dd = None
+    for j, cam in enumerate(block.cameras):
+        if cam.ap.n == 0:
+            continue
+        idx = _cam_rows(block, j)
+        mono = _monomials(cam.ap, ideal[idx, 0], ideal[idx, 1])
+        delta, ddj = ap_delta(cam.ap, cam.ap_values, mono, True)
+        xy[idx] += delta
+        if dd is None:
+            dd = np.zeros((k, 2, 2))
+        dd[idx] = ddj
+        if n_ap:
+            data[idx, :, e6 + 3 * io : L] = ap_columns(cam.ap, mono)
+        del mono
+    r = (xy - block.obs_xy) * w_obs
+    m = _d_ideal(f, inv_z, ideal, dd)
+    B = np.matmul(m, RT)  # ∂/∂X
+    if eo:
+        np.negative(B, out=data[:, :, :3])
+        _rot_part(m, p, data[:, :, 3:6])
+    if io:
+        d_io = data[:, :, e6 : e6 + 3]
+        d_io[:, :, 0] = ideal / c[:, None]
+        if dd is not None:
+            d_io[:, :, 0] += np.einsum("kab,kb->ka", dd, d_io[:, :, 0])
+        d_io[:, :, 1:] = 0.0
+        d_io[:, 0, 1] = 1.0
+        d_io[:, 1, 2] = 1.0
+    data *= w_obs[:, :, None]
+    B *= w_obs[:, :, None]
+    key = ("jc", k, L, eo, first, n_cols)
+    if key not in cache:
+        idx_t = np.int32 if max(2 * k * L, n_cols) < 2**31 - 1 else np.int64
+        ind = np.empty((k, 2, L), idx_t)
+        if eo:
+            ind[:, :, :6] = 6 * oi[:, None, None] + np.arange(6)
+        ind[:, :, e6:] = ne + first + np.arange(g)
+        cache[key] = (ind.ravel(), np.arange(0, 2 * k * L + 1, L, dtype=idx_t) if L else np.zeros(2 * k + 1, idx_t))
+    indices, indptr = cache[key]
+    Jc = sp.csr_matrix((data.ravel(), indices, indptr), shape=(2 * k, n_cols))
+    A = data[:, :, :6] if eo else None
+    cb = [CameraBlock(np.arange(k), first, data[:, :, e6:])] if g else []
+    return r, Jc, A, cb, B
+
+
+def point_jacobian_cached(B: np.ndarray, obs_point: np.ndarray, n_points: int, cache: dict) -> sp.csr_matrix:
+    """``point_jacobian_csr`` with its index arrays kept in ``cache``."""
+    k = len(B)
+    key = ("jp", k, n_points)
+    if key not in cache:
+        cache[key] = point_jacobian_csr(np.zeros((k, 2, 3)), obs_point, n_points)
+    t = cache[key]
+    return sp.csr_matrix((B.ravel(), t.indices, t.indptr), shape=t.shape)
