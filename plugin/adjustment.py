@@ -244,16 +244,21 @@ def _solve(ne: _Normal, lam: float, method: str):
     """One damped Gauss-Newton step (δc, δp) by the Schur complement on points.
 
     Block-structured when ``ne.parts`` is there, else generic sparse products.
-    Zero steps at the minimum (the caller's step test then stops instead of
-    raising the damping, one factorisation per try): when the predicted cost
-    reduction δᵀg (a lower bound for any damping) is at the rounding level of
-    the cost, and when a step of the same normal equations with a predicted
-    reduction below the noise of the cost evaluation (1e-10 relative) was
-    just rejected.
+    At the minimum the caller's cost test compares numbers that differ by less
+    than the rounding noise of the cost; raising the damping then costs one
+    factorisation per try. So: a step whose predicted cost reduction δᵀg (a
+    lower bound for any damping) is at the rounding level of the cost is
+    returned as zero, and when a step with a predicted reduction below the
+    noise of the cost evaluation (1e-10 relative) was just rejected, the retries
+    are that step halved (no new factorisation; each is a fresh draw of the
+    rounding noise), twice, then zero.
     """
     last = getattr(ne, "last_step", None)
     if last is not None and lam > last[0] and last[1] <= 1e-10 * ne.cost:
-        return np.zeros_like(ne.gc), np.zeros_like(ne.gp), None, None, None
+        lam0, pred0, dc0, dp0, tries = last
+        ne.last_step = (lam, pred0, dc0, dp0, tries + 1)
+        scale = 0.5 ** (tries + 1) if tries < 2 else 0.0
+        return dc0 * scale, dp0 * scale, None, None, None
     bs = getattr(ne, "parts", None)
     S = fac = None
     if bs is not None:
@@ -277,9 +282,9 @@ def _solve(ne: _Normal, lam: float, method: str):
             dc = fac.solve(ne.gc - ne.W @ dp.ravel())
             dp = np.einsum("pab,pb->pa", Vinv, ne.gp - (ne.W.T @ dc).reshape(-1, 3))
     pred = float(dc @ ne.gc) + float(np.sum(dp * ne.gp))
-    ne.last_step = (lam, pred)
     if pred <= 4 * np.finfo(float).eps * ne.cost:  # the rounding level of a pairwise sum of squares
         dc, dp = np.zeros_like(dc), np.zeros_like(dp)
+    ne.last_step = (lam, pred, dc, dp, 0)
     return dc, dp, S, fac, Vinv
 
 

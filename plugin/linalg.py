@@ -59,6 +59,46 @@ __all__ = [
 
 DENSE_MAX = 2500
 _CHUNK = 1 << 17  # rows per chunk of the per-observation / per-pair products
+_BLAS_SERIAL = 1 << 18  # m·n·k of one BLAS call kept below OpenBLAS's threading threshold (see ``tdot``)
+
+
+def _stacked(a: np.ndarray, b: np.ndarray, transpose_a: bool) -> np.ndarray:
+    """(aᵀ or a) @ b in pieces along the long axis, each piece one small BLAS call (see ``tdot``)."""
+    if b.ndim == 1:
+        return _stacked(a, b[:, None], transpose_a)[:, 0]
+    K = a.shape[0]
+    width = a.shape[1] * b.shape[1] if transpose_a else a.shape[1] * b.shape[1]
+    step = max(16, _BLAS_SERIAL // max(width, 1) - 1)
+    p = K // step
+    head = p * step
+    if transpose_a:
+        out = a[head:].T @ b[head:]
+        if p:
+            out = out + np.matmul(
+                a[:head].reshape(p, step, -1).transpose(0, 2, 1), b[:head].reshape(p, step, -1)
+            ).sum(axis=0)
+        return out
+    out = np.empty((K, b.shape[1]))
+    if p:
+        out[:head] = np.matmul(a[:head].reshape(p, step, -1), b).reshape(head, -1)
+    out[head:] = a[head:] @ b
+    return out
+
+
+def tdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """aᵀ b for tall a (K × p), b (K × q or K,), single-threaded BLAS.
+
+    OpenBLAS threads a call once m·n·k passes about 2.6e5; for these tall-skinny
+    products its second thread gains nothing and keeps spinning afterwards,
+    which cost 20-25 % of the wall time of a whole adjustment here. Stacking
+    the product into pieces below the threshold keeps every call serial.
+    """
+    return _stacked(a, b, True)
+
+
+def sdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a b for tall a (K × p) and small b (p × q or p,), single-threaded BLAS (see ``tdot``)."""
+    return _stacked(a, b, False)
 
 
 def _full(a, upper: bool):
@@ -558,8 +598,8 @@ class BlockSchur:
             pv[up] += seg_outer(Bc, np.concatenate([Bc, rc, Jg], axis=2), ip, len(up))
             if g:
                 Jf = Jg.reshape(-1, g)
-                self.Ugg += Jf.T @ Jf
-                gcg += Jf.T @ rc.ravel()
+                self.Ugg += tdot(Jf, Jf)
+                gcg += tdot(Jf, rc.ravel())
             if n:
                 Ac = np.ascontiguousarray(A[sl])
                 ue[ui] += seg_outer(Ac, np.concatenate([Ac, rc, Jg], axis=2), ii, len(ui))
@@ -679,8 +719,8 @@ class BlockSchur:
             if lam > 0:
                 Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
             Wf = self.Wg.reshape(-1, g)
-            Sgg -= Wf.T @ np.matmul(Vinv, self.Wg).reshape(-1, g)
-            rhs_g -= Wf.T @ u.ravel()
+            Sgg -= tdot(Wf, np.matmul(Vinv, self.Wg).reshape(-1, g))
+            rhs_g -= tdot(Wf, u.ravel())
         src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
         return S, np.concatenate([rhs_e.ravel(), rhs_g])
@@ -702,7 +742,7 @@ class BlockSchur:
             for sl, _, _, up, ip in st.obs_chunks():
                 t[up] -= seg_outer(_t(self.WeT[sl]), dce[oi[sl]], ip, len(up))[:, :, 0]
         if g:
-            t -= (self.Wg.reshape(-1, g) @ dc[6 * n :]).reshape(-1, 3)
+            t -= sdot(self.Wg.reshape(-1, g), dc[6 * n :]).reshape(-1, 3)
         return np.matmul(Vinv, t[:, :, None])[:, :, 0]
 
     # ---------------------------------------------------------------- covariance

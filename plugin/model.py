@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .block import Block
-from .linalg import CameraBlock
+from .linalg import CameraBlock, sdot
 
 __all__ = ["Prediction", "predict", "ap_terms", "weighted_jacobian", "point_jacobian_csr", "jacobian_blocks"]
 
@@ -50,8 +50,8 @@ def _powers(t: np.ndarray, d: int) -> np.ndarray:
 
 
 def _tall(M: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """M (N × D) @ C (D × q) as (Cᵀ Mᵀ)ᵀ: OpenBLAS threads the tall-skinny form badly (10× slower here)."""
-    return (C.T @ M.T).T
+    """M (N × D) @ C (D × q) with single-threaded BLAS calls (``linalg.sdot``)."""
+    return sdot(M, C)
 
 
 def _monomials(ap, x: np.ndarray, y: np.ndarray) -> np.ndarray:
