@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from .block import Block
 from .datum import check_datum, describe_datum
 from .errors import OptionsError, RankDeficientError
-from .linalg import BlockSchur, cached_structure, factor, point_blocks, rank_check, structured
+from .linalg import BlockSchur, cached_structure, factor, point_blocks, rank_check, spd_inverse, structured
 from .model import jacobian_blocks, point_jacobian_cached, point_jacobian_csr, predict, weighted_jacobian
 from .rotation import exp_so3
 
@@ -372,31 +372,26 @@ def _point_cofactors(ne: _Normal, Vinv: np.ndarray, Qcc: np.ndarray, chunk: int 
 
 
 def _rank_check_at(ne: _Normal, lay: Layout, opt: AdjustOptions):
-    """Rank check of the undamped reduced matrix; returns (factor of the unit-diagonal matrix, scale) or None."""
+    """Rank check of the undamped reduced matrix S; returns (S, factor-and-scale or None), or None without unknowns."""
     if not lay.n:
         return None
     bs = getattr(ne, "parts", None)
     if bs is not None:
         S, _ = bs.reduced(0.0, bs.vinv(0.0))
-        return rank_check(S, lay.names, opt.rank_tol, opt.solver, upper=True, cache=bs.st)
+        return S, rank_check(S, lay.names, opt.rank_tol, opt.solver, upper=True, cache=bs.st)
     S = (ne.U - ne.W @ _block_inv_sparse(np.linalg.inv(ne.V)) @ ne.W.T).tocsc()
-    return rank_check(S, lay.names, opt.rank_tol, opt.solver)
+    return S, rank_check(S, lay.names, opt.rank_tol, opt.solver)
 
 
 def _covariance(ne: _Normal, lay: Layout, opt: AdjustOptions, sigma0: float) -> tuple[np.ndarray, np.ndarray]:
-    """The covariance step: (Qcc of the reduced unknowns, σ0²-scaled 3 × 3 covariance of every point)."""
+    """The covariance step: (Qcc of the reduced unknowns, σ0²-scaled 3 × 3 covariance of every point).
+
+    Qcc by dense LAPACK (``linalg.spd_inverse``) after the rank check on the sparse matrix.
+    """
+    Qcc = np.zeros((0, 0))
     if lay.n:
-        chk = _rank_check_at(ne, lay, opt)
-        if chk is None:
-            S = (ne.U - ne.W @ _block_inv_sparse(np.linalg.inv(ne.V)) @ ne.W.T).tocsc()
-            Qcc = factor(S, opt.solver).inverse()
-        else:
-            fac, s = chk
-            Qcc = fac.inverse()
-            Qcc *= s[:, None]
-            Qcc *= s[None, :]
-    else:
-        Qcc = np.zeros((0, 0))
+        S, _ = _rank_check_at(ne, lay, opt)
+        Qcc = spd_inverse(S, upper=getattr(ne, "parts", None) is not None)
     point_cov = _point_cofactors(ne, np.linalg.inv(ne.V), Qcc) * sigma0**2
     point_cov[~lay.free_point.any(axis=1)] = 0.0
     point_cov *= lay.free_point[:, :, None] & lay.free_point[:, None, :]
