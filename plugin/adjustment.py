@@ -25,7 +25,16 @@ from .block import Block
 from .datum import check_datum, describe_datum
 from .errors import OptionsError, RankDeficientError
 from .linalg import BlockSchur, cached_structure, factor, point_blocks, rank_check, spd_inverse, structured
-from .model import jacobian_blocks, point_jacobian_cached, point_jacobian_csr, predict, weighted_jacobian
+from .model import (
+    jacobian_blocks,
+    point_jacobian_cached,
+    point_jacobian_csr,
+    predict,
+    recall_normal,
+    release_previous_normal,
+    remember_normal,
+    weighted_jacobian,
+)
 from .rotation import exp_so3
 
 __all__ = ["AdjustOptions", "AdjustmentResult", "Layout", "adjust", "linearise", "TERMINATION_MESSAGES"]
@@ -178,6 +187,10 @@ def _normal(block: Block, lay: Layout, w) -> _Normal:
     block has very many camera-wide unknowns; then generic sparse products.
     In the block-structured form ``W`` is built only at the end of ``adjust``.
     """
+    prev = recall_normal(lay, w, block)
+    if prev is not None:
+        return prev  # the state did not change (a zero step): the same normal equations
+    release_previous_normal(lay, w)
     w_obs, w_ctl, w_pri = w
     eo = lay.eo_offset >= 0
     free = lay.free_point
@@ -232,6 +245,7 @@ def _normal(block: Block, lay: Layout, w) -> _Normal:
     gp[fixed] = 0.0
     ne = _Normal(bs.u_sparse() if bs is not None else U, W, V, gc, gp, Jc, Jp, cost)
     ne.parts = bs
+    remember_normal(ne, lay, w, block)
     return ne
 
 

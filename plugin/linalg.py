@@ -59,7 +59,7 @@ __all__ = [
 ]
 
 DENSE_MAX = 2500
-_CHUNK = 1 << 17  # rows per chunk of the per-observation / per-pair products
+_CHUNK = 1 << 15  # rows per chunk of the per-observation / per-pair products (bounds the temporaries)
 _BLAS_SERIAL = 1 << 18  # m·n·k of one BLAS call kept below OpenBLAS's threading threshold (see ``tdot``)
 
 
@@ -680,27 +680,32 @@ class BlockSchur:
         return sp.csr_matrix(coo, shape=(self.n, self.n))
 
     def w_sparse(self) -> sp.csr_matrix:
-        """W = JcᵀJp (n × 3m)."""
+        """W = JcᵀJp (n × 3m), built directly as CSR (32-bit indices where they fit)."""
         st = self.st
         m, g, ne = st.n_pt, st.n_glob, self.ne
-        rows, cols, vals = [], [], []
+        k = len(self.WeT)
+        it = np.int32 if 18 * k + 3 * m * g < 2**31 - 1 and 3 * m < 2**31 - 1 else np.int64
+        data, idx, indptr = [np.zeros(0)], [np.zeros(0, it)], np.zeros(1, it)
         if ne:
-            k = len(self.WeT)
-            c = 3 * st.obs_point[:, None, None] + np.arange(3)[None, :, None]
-            r = 6 * st.obs_image[:, None, None] + np.arange(6)[None, None, :]
-            rows.append(np.broadcast_to(r, (k, 3, 6)).ravel())
-            cols.append(np.broadcast_to(c, (k, 3, 6)).ravel())
-            vals.append(self.WeT.ravel())
-        if g:
-            c = 3 * np.arange(m)[:, None, None] + np.arange(3)[None, :, None]
-            r = ne + np.arange(g)[None, None, :]
-            rows.append(np.broadcast_to(r, (m, 3, g)).ravel())
-            cols.append(np.broadcast_to(c, (m, 3, g)).ravel())
-            vals.append(self.Wg.ravel())
-        if not rows:
+            o = st.img_order  # EO rows 6i + a: the observations of image i, 3 entries each
+            cnt = np.bincount(st.obs_image, minlength=st.n_img)
+            indptr = np.concatenate([[0], np.cumsum(np.repeat(3 * cnt, 6))]).astype(it)
+            seg = np.repeat(np.arange(st.n_img), cnt)  # image of each sorted observation
+            j = (np.arange(k) - np.concatenate([[0], np.cumsum(cnt)])[:-1][seg]).astype(it)
+            pos = indptr[6 * seg[:, None] + np.arange(6)][:, :, None] + 3 * j[:, None, None] + np.arange(3, dtype=it)
+            de = np.empty(int(indptr[-1]))
+            ie = np.empty(int(indptr[-1]), it)
+            de[pos] = np.swapaxes(self.WeT[o], 1, 2)  # (k, 6, 3)
+            ie[pos] = (3 * st.obs_point[o]).astype(it)[:, None, None] + np.arange(3, dtype=it)
+            del pos
+            data, idx = [de], [ie]
+        if g:  # dense rows: every point coordinate
+            data.append(np.moveaxis(self.Wg, 2, 0).ravel())
+            idx.append(np.tile(np.arange(3 * m, dtype=it), g))
+            indptr = np.concatenate([indptr, indptr[-1] + 3 * m * np.arange(1, g + 1, dtype=it)])
+        if len(indptr) == 1:
             return sp.csr_matrix((self.n, 3 * m))
-        coo = (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols)))
-        return sp.csr_matrix(coo, shape=(self.n, 3 * m))
+        return sp.csr_matrix((np.concatenate(data), np.concatenate(idx), indptr), shape=(self.n, 3 * m))
 
     # ---------------------------------------------------------------- the reduced system
 

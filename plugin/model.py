@@ -16,6 +16,8 @@ blocks of the normal equations (no second copy).
 
 from __future__ import annotations
 
+import sys
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +26,17 @@ import scipy.sparse as sp
 from .block import Block
 from .linalg import CameraBlock, sdot
 
-__all__ = ["Prediction", "predict", "ap_terms", "weighted_jacobian", "point_jacobian_csr", "jacobian_blocks"]
+__all__ = [
+    "Prediction",
+    "predict",
+    "ap_terms",
+    "weighted_jacobian",
+    "point_jacobian_csr",
+    "jacobian_blocks",
+    "remember_normal",
+    "recall_normal",
+    "release_previous_normal",
+]
 
 
 @dataclass
@@ -309,7 +321,10 @@ def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndar
             dd = np.zeros((k, 2, 2))
         dd[idx] = ddj
         if n_ap:
-            data[idx, :, e6 + 3 * io : L] = ap_columns(cam.ap, mono)
+            rows = np.arange(k)[idx]
+            for a in range(0, len(rows), 1 << 15):  # in pieces: no (k, 2, n_ap) temporary
+                sl = rows[a : a + (1 << 15)]
+                data[sl, :, e6 + 3 * io : L] = ap_columns(cam.ap, mono[a : a + (1 << 15)])
         del mono
     r = (xy - block.obs_xy) * w_obs
     m = _d_ideal(f, inv_z, ideal, dd)
@@ -350,3 +365,50 @@ def point_jacobian_cached(B: np.ndarray, obs_point: np.ndarray, n_points: int, c
         cache[key] = point_jacobian_csr(np.zeros((k, 2, 3)), obs_point, n_points)
     t = cache[key]
     return sp.csr_matrix((B.ravel(), t.indices, t.indptr), shape=t.shape)
+
+
+_LAST: list = []  # weak references: (normal equations, layout, weights' first array, state)
+
+
+def _same_state(a: Block, b: Block) -> bool:
+    """Whether two states of one block have the same orientations, points and camera parameters."""
+    if a is b:
+        return True
+    same = all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("C", "R", "X"))
+    return same and all(
+        (ca.c, ca.x0, ca.y0) == (cb.c, cb.x0, cb.y0) and np.array_equal(ca.ap_values, cb.ap_values)
+        for ca, cb in zip(a.cameras, b.cameras)
+    )
+
+
+def remember_normal(ne, lay, w, block: Block) -> None:
+    """Keep weak references to the normal equations of ``block``'s state (nothing is kept alive)."""
+    _LAST[:] = [tuple(weakref.ref(o) for o in (ne, lay, w[0], block))]
+
+
+def recall_normal(lay, w, block: Block):
+    """The remembered normal equations when layout and weights are the same objects and the state is equal."""
+    if not _LAST:
+        return None
+    ne, lay0, w0, block0 = (r() for r in _LAST[0])
+    if ne is None or block0 is None or lay0 is not lay or w0 is not w[0] or block0.obs_xy is not block.obs_xy:
+        return None
+    return ne if _same_state(block0, block) else None
+
+
+def release_previous_normal(lay, w) -> None:
+    """Drop the big arrays of the remembered normal equations of (lay, w) if nothing but one caller variable holds them.
+
+    ``adjust`` rebinds its variable to the new normal equations (``ne = _normal(...)``):
+    the old ones are dead but still alive while the new ones are built, which
+    doubled the peak memory. They are emptied only when the reference count
+    shows no other holder (this frame, getrefcount's argument and one variable).
+    """
+    if not _LAST:
+        return
+    ne, lay0, w0, _ = (r() for r in _LAST[0])
+    if ne is None or lay0 is not lay or w0 is not w[0]:
+        return
+    if sys.getrefcount(ne) <= 3:
+        ne.Jc = ne.Jp = ne.U = ne.W = ne.parts = ne.V = ne.gc = ne.gp = None
+        ne.last_step = None
