@@ -343,14 +343,17 @@ def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndar
     data *= w_obs[:, :, None]
     B *= w_obs[:, :, None]
     key = ("jc", k, L, eo, first, n_cols)
-    if key not in cache:
+    if key in cache:
+        indices, indptr = cache[key]
+    else:
         idx_t = np.int32 if max(2 * k * L, n_cols) < 2**31 - 1 else np.int64
         ind = np.empty((k, 2, L), idx_t)
         if eo:
             ind[:, :, :6] = 6 * oi[:, None, None] + np.arange(6)
         ind[:, :, e6:] = ne + first + np.arange(g)
-        cache[key] = (ind.ravel(), np.arange(0, 2 * k * L + 1, L, dtype=idx_t) if L else np.zeros(2 * k + 1, idx_t))
-    indices, indptr = cache[key]
+        indices, indptr = ind.ravel(), np.arange(0, 2 * k * L + 1, L, dtype=idx_t) if L else np.zeros(2 * k + 1, idx_t)
+        if L <= 24:  # kept between iterations unless large (Grün's 44 APs: rebuilt, to bound the memory)
+            cache[key] = (indices, indptr)
     Jc = sp.csr_matrix((data.ravel(), indices, indptr), shape=(2 * k, n_cols))
     A = data[:, :, :6] if eo else None
     cb = [CameraBlock(np.arange(k), first, data[:, :, e6:])] if g else []
