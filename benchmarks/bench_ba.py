@@ -101,16 +101,8 @@ def _control(X: np.ndarray, B: float, A: float) -> np.ndarray:
     tx = np.append(np.arange(lo[0], hi[0], 4 * B), hi[0])
     ty = np.append(np.arange(lo[1], hi[1], 2 * A), hi[1])
     gx, gy = np.meshgrid(tx, ty, indexing="ij")
-    targets = np.column_stack([gx.ravel(), gy.ravel()])
-    cell = 0.5 * min(B, A)
-    key = np.floor(X[:, :2] / cell).astype(np.int64)
-    order = np.lexsort((key[:, 1], key[:, 0]))
-    picked = []
-    for t in targets:  # a few hundred targets at most: setup only
-        d = np.linalg.norm(X[:, :2] - t, axis=1)
-        picked.append(int(np.argmin(d)))
-    del order
-    return np.unique(np.array(picked, np.int64))
+    picked = [int(np.argmin(np.linalg.norm(X[:, :2] - t, axis=1))) for t in zip(gx.ravel(), gy.ravel())]
+    return np.unique(np.array(picked, np.int64))  # a few hundred targets at most: set-up only
 
 
 def make_block(n_images: int, points_per_image: int = 190, noise_px: float = 0.5, seed: int = 0):
@@ -419,14 +411,17 @@ def bench_size(n_images: int, args, workdir: Path) -> dict:
         kind = "colmap" if solver in COLMAP_SOLVERS else "orthoap"
         runs[solver] = best_of((kind, str(path), solver, args.ftol, args.max_iterations, cov), args.repeat)
         r = runs[solver]
-        print(f"  {n_images:5d} {solver:15s} {r['wall_s']:8.2f} s  it {r['iterations']:3d}  "
-              f"σ0 {r['sigma0_px']:.4f} px  RSS {r['peak_rss_mb']:7.0f} MB"
-              + (f"  cov {r['covariance_s']:.2f} s" if "covariance_s" in r else ""), flush=True)
+        print(
+            f"  {n_images:5d} {solver:15s} {r['wall_s']:8.2f} s  it {r['iterations']:3d}  "
+            f"σ0 {r['sigma0_px']:.4f} px  RSS {r['peak_rss_mb']:7.0f} MB"
+            + (f"  cov {r['covariance_s']:.2f} s" if "covariance_s" in r else ""),
+            flush=True,
+        )
     return {"block": info, "runs": runs, "ratios": ratios(runs)}
 
 
 def ratios(runs: dict) -> dict:
-    """orthoap / COLMAP (the faster COLMAP run) for time, peak RSS and covariance time."""
+    """orthoap / COLMAP: time against the faster COLMAP run, peak RSS and covariance time against the smaller."""
     col = [runs[s] for s in COLMAP_SOLVERS if s in runs]
     if not col:
         return {}
@@ -438,7 +433,7 @@ def ratios(runs: dict) -> dict:
         r = runs[s]
         out[s] = {
             "time": r["wall_s"] / fast["wall_s"],
-            "peak_rss": r["peak_rss_mb"] / max(c["peak_rss_mb"] for c in col),
+            "peak_rss": r["peak_rss_mb"] / min(c["peak_rss_mb"] for c in col),
         }
         cc = [c["covariance_s"] for c in col if "covariance_s" in c]
         if "covariance_s" in r and cc:
