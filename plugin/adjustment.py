@@ -400,12 +400,12 @@ def _rank_check_at(ne: _Normal, lay: Layout, opt: AdjustOptions):
 def _covariance(ne: _Normal, lay: Layout, opt: AdjustOptions, sigma0: float) -> tuple[np.ndarray, np.ndarray]:
     """The covariance step: (Qcc of the reduced unknowns, σ0²-scaled 3 × 3 covariance of every point).
 
-    Qcc by dense LAPACK (``linalg.spd_inverse``) after the rank check on the sparse matrix.
+    Qcc by ``linalg.spd_inverse`` (dense LAPACK, or the sparse factor for large systems) after the rank check.
     """
     Qcc = np.zeros((0, 0))
     if lay.n:
         S, _ = _rank_check_at(ne, lay, opt)
-        Qcc = spd_inverse(S, upper=getattr(ne, "parts", None) is not None)
+        Qcc = spd_inverse(S, upper=getattr(ne, "parts", None) is not None, method=opt.solver)
     point_cov = _point_cofactors(ne, np.linalg.inv(ne.V), Qcc) * sigma0**2
     point_cov[~lay.free_point.any(axis=1)] = 0.0
     point_cov *= lay.free_point[:, :, None] & lay.free_point[:, None, :]

@@ -23,6 +23,8 @@ and over cameras (each camera has its own AP set), never over observations.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,6 +61,7 @@ __all__ = [
 ]
 
 DENSE_MAX = 2500
+DENSE_INVERSE_MAX = 8000  # dense LAPACK inverse up to here (tested to 12 000; crashed at 16 500, see spd_inverse)
 _CHUNK = 1 << 15  # rows per chunk of the per-observation / per-pair products (bounds the temporaries)
 _BLAS_SERIAL = 1 << 18  # m·n·k of one BLAS call kept below OpenBLAS's threading threshold (see ``tdot``)
 
@@ -155,8 +158,8 @@ class Factor:
             return self._f.solve_A(b)
         return self._lu.solve(b)
 
-    def inverse(self, chunk: int = 1024) -> np.ndarray:
-        """The full inverse (n × n)."""
+    def inverse(self, chunk: int = 256) -> np.ndarray:
+        """The full inverse (n × n); sparse backends solve identity columns, two threads at a time."""
         if self.method == "dense":
             c, _ = self._cho
             inv, info = sla.lapack.dpotri(c, lower=0, overwrite_c=False)
@@ -164,20 +167,29 @@ class Factor:
                 raise RankDeficientError(f"reduced normal matrix could not be inverted (LAPACK info {info})")
             return np.triu(inv) + np.triu(inv, 1).T
         out = np.empty((self.n, self.n))
-        for s in range(0, self.n, chunk):
+
+        def columns(s: int) -> None:
             e = min(self.n, s + chunk)
             rhs = np.zeros((self.n, e - s))
             rhs[np.arange(s, e), np.arange(e - s)] = 1.0
             out[:, s:e] = self.solve(rhs)
+
+        with ThreadPoolExecutor(max(1, min(2, os.cpu_count() or 1))) as pool:  # CHOLMOD releases the GIL
+            list(pool.map(columns, range(0, self.n, chunk)))
         return out
 
 
-def spd_inverse(a, upper: bool = False) -> np.ndarray:
-    """The full inverse of an SPD matrix by dense LAPACK (potrf, potri, in place), symmetrised blockwise.
+def spd_inverse(a, upper: bool = False, method: str = "auto") -> np.ndarray:
+    """The full inverse of an SPD matrix.
 
-    Measured faster than solving the identity with the sparse factor for the
-    reduced systems of aerial blocks (4812 unknowns: 1.5 s against 2.7 s).
+    Up to ``DENSE_INVERSE_MAX`` unknowns by dense LAPACK (potrf, potri, in
+    place, symmetrised blockwise): faster than solving the identity with the
+    sparse factor (4812 unknowns: 1.5 s against 2.7 s). Above, the bundled
+    OpenBLAS's threaded potrf crashed here (segmentation fault at 16 500
+    unknowns on SkylakeX), so the sparse factor solves the identity instead.
     """
+    if a.shape[0] > DENSE_INVERSE_MAX:
+        return factor(a, method, upper).inverse()
     d = np.asfortranarray(_dense_upper(a))  # LAPACK reads the upper triangle of the column-major copy
     c, info = sla.lapack.dpotrf(d, lower=0, overwrite_a=1, clean=0)
     if info:
