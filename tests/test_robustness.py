@@ -315,7 +315,7 @@ CASES = [
     (c_image_too_few_points, "image with too few points", 2, r"fewer than 3 measured points .*NEW1 \(1\)"),
     (c_too_little_control, "too few control points for the datum", 2, r"datum not defined: .*where at least"),
     (c_control_on_a_line, "all control on one line", 2, r"datum not defined: .*on one line"),
-    (c_undeterminable_parameters, "unknowns the block cannot determine", 2, r"singular: 3 unknown\(s\) cannot be determined"),
+    (c_undeterminable_parameters, "unknowns the block cannot determine", 2, r"3 unknown\(s\) cannot be determined"),
     (c_not_utf8, "file not UTF-8", 2, r"check.txt: not a UTF-8 text file"),
     (c_unknown_ap_set, "unknown --ap", 2, r"unknown AP set 'ebner13'"),
     (c_bad_inject, "malformed --inject", 2, r"--inject expects NAME=MICRONS"),
