@@ -321,12 +321,11 @@ def with_any_ap_set(block: Block, name: str, base: float | None = None) -> Block
 
 
 def estimate_correlations(res) -> dict:
-    """Largest |ρ| of the estimates (from ``res.Qcc``): AP-AP and AP-orientation (projection centre, rotation)."""
-    if res.Qcc is None:
+    """Largest |ρ| of the estimates (from ``res.cofactors``): AP-AP and AP-orientation (projection centre, rotation)."""
+    if res.cofactors is None:
         return {"max_ap_ap": None, "max_ap_eo": None}
     lay = res.layout
-    q = res.Qcc
-    d = np.sqrt(np.clip(np.diag(q), 1e-300, None))
+    d = np.sqrt(np.clip(res.cofactors.diagonal(), 1e-300, None))
     ap_idx = []
     for j, cam in enumerate(res.block.cameras):
         sl = lay.ap_slice(j, cam.ap.n)
@@ -335,7 +334,7 @@ def estimate_correlations(res) -> dict:
     if not ap_idx:
         return {"max_ap_ap": None, "max_ap_eo": None}
     ap_idx = np.array(ap_idx)
-    rho = q[ap_idx] / (d[ap_idx, None] * d[None, :])
+    rho = res.cofactors.rows(ap_idx) / (d[ap_idx, None] * d[None, :])
     out = {}
     sub = np.abs(rho[:, ap_idx])
     np.fill_diagonal(sub, 0.0)

@@ -22,9 +22,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from .block import Block
+from .cofactors import Cofactors, DenseCofactors, cofactors
 from .datum import check_datum, describe_datum
 from .errors import OptionsError, RankDeficientError
-from .linalg import BlockSchur, cached_structure, factor, point_blocks, rank_check, spd_inverse, structured
+from .linalg import BlockSchur, cached_structure, factor, point_blocks, rank_check, structured
 from .model import (
     jacobian_blocks,
     point_jacobian_cached,
@@ -68,6 +69,10 @@ class AdjustOptions:
         Pivot threshold of the rank check on the unit-diagonal reduced matrix.
     covariance : bool
         Compute Qxx of the reduced unknowns and the 3 × 3 covariance of every point.
+    cofactors : "auto" | "dense" | "selected"
+        How Qcc is held: the full matrix, or the selected inverse on the pattern of the sparse
+        factor (every σ and every block the statistics need; see ``orthoap.cofactors``).
+        "auto": selected above ``cofactors.SELECTED_MIN`` reduced unknowns.
     """
 
     refine_exterior: bool = True
@@ -81,6 +86,7 @@ class AdjustOptions:
     solver: str = "auto"
     rank_tol: float = 1e-10
     covariance: bool = True
+    cofactors: str = "auto"
 
     def check(self) -> None:
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
@@ -91,6 +97,8 @@ class AdjustOptions:
                 raise OptionsError(f"{key} must be finite and ≥ 0, got {v!r}")
         if self.solver not in ("auto", "dense", "sparse"):
             raise OptionsError(f"solver must be 'auto', 'dense' or 'sparse', got {self.solver!r}")
+        if self.cofactors not in ("auto", "dense", "selected"):
+            raise OptionsError(f"cofactors must be 'auto', 'dense' or 'selected', got {self.cofactors!r}")
 
 
 @dataclass(frozen=True)
@@ -333,7 +341,9 @@ class AdjustmentResult:
     residuals : (n_obs, 2) v = adjusted − measured, image units
     normalised_residuals : (n_obs, 2) v / σ_a-priori
     control_residuals : (n_control, 3) adjusted − given, ground units
-    Qcc : (n, n) cofactor matrix of the reduced unknowns (``layout``), or None
+    cofactors : the cofactor matrix Qcc of the reduced unknowns (``layout``; ``orthoap.cofactors``:
+        dense, or a selected inverse on large blocks), or None without covariance
+    Qcc : (n, n) that matrix in full (built on first use for the selected form: expensive on large blocks)
     point_cov : (n_pt, 3, 3) covariance σ0² Q of every object point, ground units², or None
     """
 
@@ -351,7 +361,7 @@ class AdjustmentResult:
     normalised_residuals: np.ndarray
     control_residuals: np.ndarray
     layout: Layout
-    Qcc: np.ndarray | None
+    cofactors: Cofactors | None
     point_cov: np.ndarray | None
     history: list = field(default_factory=list)
     datum: dict = field(default_factory=dict)
@@ -362,24 +372,28 @@ class AdjustmentResult:
     Vinv: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
+    def Qcc(self) -> np.ndarray | None:
+        return None if self.cofactors is None else self.cofactors.dense()
+
+    @property
     def cov_cc(self) -> np.ndarray | None:
-        return None if self.Qcc is None else self.sigma0**2 * self.Qcc
+        return None if self.cofactors is None else self.sigma0**2 * self.cofactors.dense()
 
 
-def _point_cofactors(ne: _Normal, Vinv: np.ndarray, Qcc: np.ndarray, chunk: int = 2000) -> np.ndarray:
+def _point_cofactors(ne: _Normal, Vinv: np.ndarray, Q: Cofactors, chunk: int = 2000) -> np.ndarray:
     """Q_pp = V⁻¹ + V⁻¹ Wᵀ Qcc W V⁻¹ per point, 3 × 3 blocks (block-structured, or chunked over points)."""
     bs = getattr(ne, "parts", None)
     if bs is not None:
-        return bs.point_cofactors(Vinv, Qcc)
+        return bs.point_cofactors(Vinv, Q)
     m = len(Vinv)
     out = Vinv.copy()
-    if Qcc.size == 0:
+    if Q.n == 0:
         return out
     G = (_block_inv_sparse(Vinv) @ ne.W.T).tocsr()  # (3m, n)
     for s in range(0, m, chunk):
         e = min(m, s + chunk)
         g = G[3 * s : 3 * e]
-        h = np.asarray(g @ Qcc)  # (3c, n)
+        h = np.asarray(Q.dot(g.T.toarray())).T  # (3c, n)
         gd = g.toarray()
         out[s:e] += np.einsum("pac,pbc->pab", h.reshape(e - s, 3, -1), gd.reshape(e - s, 3, -1))
     return out
@@ -397,15 +411,16 @@ def _rank_check_at(ne: _Normal, lay: Layout, opt: AdjustOptions):
     return S, rank_check(S, lay.names, opt.rank_tol, opt.solver)
 
 
-def _covariance(ne: _Normal, lay: Layout, opt: AdjustOptions, sigma0: float) -> tuple[np.ndarray, np.ndarray]:
+def _covariance(ne: _Normal, lay: Layout, opt: AdjustOptions, sigma0: float) -> tuple[Cofactors, np.ndarray]:
     """The covariance step: (Qcc of the reduced unknowns, σ0²-scaled 3 × 3 covariance of every point).
 
-    Qcc by ``linalg.spd_inverse`` (dense LAPACK, or the sparse factor for large systems) after the rank check.
+    Qcc by ``cofactors.cofactors`` after the rank check: dense LAPACK, or the selected inverse on the
+    pattern of the sparse factor for large systems (``AdjustOptions.cofactors``).
     """
-    Qcc = np.zeros((0, 0))
+    Qcc = DenseCofactors(np.zeros((0, 0)))
     if lay.n:
         S, _ = _rank_check_at(ne, lay, opt)
-        Qcc = spd_inverse(S, upper=getattr(ne, "parts", None) is not None, method=opt.solver)
+        Qcc = cofactors(S, upper=getattr(ne, "parts", None) is not None, method=opt.solver, form=opt.cofactors)
     point_cov = _point_cofactors(ne, np.linalg.inv(ne.V), Qcc) * sigma0**2
     point_cov[~lay.free_point.any(axis=1)] = 0.0
     point_cov *= lay.free_point[:, :, None] & lay.free_point[:, None, :]
@@ -503,7 +518,7 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         normalised_residuals=v / block.obs_sigma,
         control_residuals=ctl,
         layout=lay,
-        Qcc=Qcc,
+        cofactors=Qcc,
         point_cov=point_cov,
         history=history,
         datum=describe_datum(block),

@@ -136,7 +136,7 @@ def analyse(block: Block, options: AnalysisOptions | None = None) -> tuple[dict,
         sel = select_aps(res.block, opt.adjust, opt.alpha, opt.max_corr, opt.progress)
         res = sel.result
         selection = {"kept": sel.kept, "dropped": sel.dropped, "trace": sel.trace}
-    r = redundancy_numbers(res) if res.Qcc is not None else None
+    r = redundancy_numbers(res) if res.cofactors is not None else None
     if opt.snoop and not opt.reject and not opt.robust:
         sn = snoop(res, opt.alpha0, reject=False)
         blunders.update(method="Baarda data snooping (w-test, listed only)", critical_value=sn.critical_value)

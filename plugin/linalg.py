@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,6 +56,7 @@ __all__ = [
     "cached_structure",
     "segment_sum",
     "spd_inverse",
+    "serial_blas",
     "point_blocks",
     "structured",
     "CameraBlock",
@@ -158,6 +160,29 @@ class Factor:
             return self._f.solve_A(b)
         return self._lu.solve(b)
 
+    def cholesky_csc(self) -> tuple[sp.csc_matrix, np.ndarray] | None:
+        """(L, perm) with a[perm][:, perm] = L Lᵀ, L lower CSC with sorted rows; None for the dense backend.
+
+        SuperLU in symmetric mode pivots on the diagonal, so its A = L U is L D Lᵀ (L unit lower):
+        the Cholesky factor is L D^½. None if it pivoted off the diagonal (perm_r ≠ perm_c).
+        """
+        if self.method == "cholmod":
+            L = self._f.L().tocsc()
+            perm = np.asarray(self._f.P(), np.int64)
+        elif self.method == "sparse":
+            lu = self._lu
+            if not np.array_equal(lu.perm_r, lu.perm_c):
+                return None
+            d = lu.U.diagonal()
+            if np.any(d <= 0):
+                return None
+            L = (lu.L.tocsc() @ sp.diags(np.sqrt(d))).tocsc()
+            perm = np.argsort(lu.perm_c)
+        else:
+            return None
+        L.sort_indices()
+        return L, perm
+
     def inverse(self, chunk: int = 256) -> np.ndarray:
         """The full inverse (n × n); sparse backends solve identity columns, two threads at a time."""
         if self.method == "dense":
@@ -177,6 +202,18 @@ class Factor:
         with ThreadPoolExecutor(max(1, min(2, os.cpu_count() or 1))) as pool:  # CHOLMOD releases the GIL
             list(pool.map(columns, range(0, self.n, chunk)))
         return out
+
+
+@contextmanager
+def serial_blas():
+    """BLAS limited to one thread inside the block (OpenBLAS's threads spin and lose on a loaded 2-core machine)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def spd_inverse(a, upper: bool = False, method: str = "auto") -> np.ndarray:
@@ -787,41 +824,44 @@ class BlockSchur:
 
     # ---------------------------------------------------------------- covariance
 
-    def point_cofactors(self, Vinv: np.ndarray, Qcc: np.ndarray) -> np.ndarray:
-        """Q_pp = V⁻¹ + V⁻¹ W_pᵀ Qcc W_p V⁻¹ per point (m, 3, 3), from the Qcc blocks the point touches."""
+    def point_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray:
+        """Q_pp = V⁻¹ + V⁻¹ W_pᵀ Qcc W_p V⁻¹ per point (m, 3, 3), from the Qcc blocks the point touches.
+
+        ``Q``: a ``cofactors`` object (image-pair blocks, rows of the camera-wide unknowns).
+        """
         st = self.st
         out = Vinv.copy()
-        if Qcc.size == 0:
+        if Q.n == 0:
             return out
         n, g, op, oi = (st.n_img if st.eo else 0), st.n_glob, st.obs_point, st.obs_image
         Yg = np.matmul(_t(self.Wg), Vinv) if g else None  # (m, g, 3)
+        Qg = Q.rows(np.arange(6 * n, 6 * n + g)) if g else None  # (g, 6n + g)
         if n:
             YT = self._yt(Vinv)  # (k, 3, 6)
-            self._pair_cofactors(YT, Qcc, out)
+            self._pair_cofactors(YT, Q, out)
             if g:
-                Qeg = Qcc[: 6 * n, 6 * n :].reshape(n, 6, g)
+                Qeg = np.ascontiguousarray(Qg[:, : 6 * n].T).reshape(n, 6, g)
                 t = np.zeros_like(out)
                 for sl, _, _, up, ip in st.obs_chunks():
                     h = np.matmul(Qeg[oi[sl]], Yg[op[sl]])  # (c, 6, 3)
                     t[up] += seg_outer(_t(YT[sl]), h, ip, len(up))
                 out += t + _t(t)
         if g:
-            Qgg = np.ascontiguousarray(Qcc[6 * n :, 6 * n :])
+            Qgg = np.ascontiguousarray(Qg[:, 6 * n :])
             out += np.matmul(_t(Yg), np.matmul(Qgg, Yg))
         return out
 
-    def _pair_cofactors(self, YT: np.ndarray, Qcc: np.ndarray, out: np.ndarray) -> None:
+    def _pair_cofactors(self, YT: np.ndarray, Q, out: np.ndarray) -> None:
         """out += Σ over observation pairs of a point of Y_aᵀ Q[i_a, i_b] Y_b (+ its transpose when i_a < i_b)."""
         st = self.st
         oi = st.obs_image
         if "pair_point_order" not in st.extra:
             st.extra["pair_point_order"] = _groups(st.obs_point[st.pair_a], st.n_pt)
         order, starts = st.extra["pair_point_order"]
-        d6 = np.arange(6)
         for q, loc, sg in _chunks(order, starts, _CHUNK // 4):
             a, b = st.pair_a[q], st.pair_b[q]
             ia, ib = oi[a], oi[b]
-            Qab = Qcc[(6 * ia)[:, None, None] + d6[None, :, None], (6 * ib)[:, None, None] + d6[None, None, :]]
+            Qab = Q.image_blocks(ia, ib)
             h = np.matmul(Qab, _t(YT[b]))  # (c, 6, 3)
             t = np.matmul(YT[a], h)  # (c, 3, 3)
             off = ia < ib

@@ -58,10 +58,10 @@ def _ap_point_correlations(res: AdjustmentResult, rows: list[int]):
     if res.normal is None or res.point_cov is None or not rows or res.sigma0 <= 0:
         return None
     m = res.block.n_points
-    qw = (res.normal.W.T @ res.Qcc[rows].T).T.reshape(len(rows), m, 3)
+    qw = (res.normal.W.T @ res.cofactors.rows(rows).T).T.reshape(len(rows), m, 3)
     qbp = -np.einsum("bpa,pac->bpc", qw, res.Vinv)
     qpp = np.diagonal(res.point_cov, axis1=1, axis2=2) / res.sigma0**2
-    qbb = np.diag(res.Qcc)[rows]
+    qbb = res.cofactors.diagonal()[rows]
     with np.errstate(divide="ignore", invalid="ignore"):
         rho = np.abs(qbp) / np.sqrt(qbb[:, None, None] * qpp[None])
     return np.where(qpp[None] > 0, rho, 0.0)
@@ -71,14 +71,16 @@ def ap_correlations(res: AdjustmentResult) -> dict[int, tuple[float, str]]:
     """For each AP's reduced index: the largest |ρ| with any other unknown (orientation, interior
     orientation, other APs, object points) and that partner's name (points as ``id:X``)."""
     out = {}
-    if res.Qcc is None:
+    if res.cofactors is None:
         return out
-    q = res.Qcc
-    d = np.sqrt(np.diag(q))
+    d = np.sqrt(res.cofactors.diagonal())
     idx = [i for _, _, i in _ap_indices(res)]
+    if not idx:
+        return out
+    q = res.cofactors.rows(idx)
     rho_pts = _ap_point_correlations(res, idx)
     for n, i in enumerate(idx):
-        rho = q[i] / (d[i] * d)
+        rho = q[n] / (d[i] * d)
         rho[i] = 0.0
         k = int(np.argmax(np.abs(rho)))
         best = (float(abs(rho[k])), res.layout.names[k])
@@ -97,10 +99,11 @@ def ap_table(res: AdjustmentResult, alpha: float = 0.05) -> list[dict]:
     rows = []
     corr = ap_correlations(res)
     dof = max(res.redundancy, 1)
+    diag = res.cofactors.diagonal() if res.cofactors is not None else None
     for j, name, i in _ap_indices(res):
         cam = res.block.cameras[j]
         value = float(cam.ap_values[cam.ap.names.index(name)])
-        sigma = float(res.sigma0 * np.sqrt(res.Qcc[i, i])) if res.Qcc is not None else float("nan")
+        sigma = float(res.sigma0 * np.sqrt(diag[i])) if diag is not None else float("nan")
         t = value / sigma if sigma > 0 else float("nan")
         p = float(2 * sps.t.sf(abs(t), dof)) if np.isfinite(t) else float("nan")
         mc, partner = corr.get(i, (float("nan"), ""))
@@ -124,12 +127,12 @@ def f_test(res: AdjustmentResult, names: list[str] | None = None, camera: int = 
     """Group F-test of the named APs of one camera (all of them by default)."""
     cam = res.block.cameras[camera]
     sl = res.layout.ap_slice(camera, cam.ap.n)
-    if sl is None or res.Qcc is None:
+    if sl is None or res.cofactors is None:
         return {"names": [], "m": 0, "F": float("nan"), "p": float("nan")}
     names = list(cam.ap.names) if names is None else list(names)
     idx = sl.start + cam.ap.index(names)
     b = cam.ap_values[cam.ap.index(names)]
-    q = res.Qcc[np.ix_(idx, idx)]
+    q = res.cofactors.rows(idx)[:, idx]
     m = len(idx)
     F = float(b @ np.linalg.solve(q, b) / (m * res.sigma0**2))
     p = float(sps.f.sf(F, m, max(res.redundancy, 1)))
@@ -141,11 +144,11 @@ def orientation_table(res: AdjustmentResult) -> dict:
     blk = res.block
     opk = opk_from_matrix(blk.R)
     out = {"C": blk.C, "opk_deg": np.rad2deg(opk), "sigma_C": None, "sigma_opk_arcmin": None}
-    if res.Qcc is None or res.layout.eo_offset < 0:
+    if res.cofactors is None or res.layout.eo_offset < 0:
         return out
     n = blk.n_images
-    idx = res.layout.eo_offset + 6 * np.arange(n)[:, None] + np.arange(6)
-    cov = res.sigma0**2 * res.Qcc[idx[:, :, None], idx[:, None, :]]  # (n, 6, 6)
+    im = np.arange(n)
+    cov = res.sigma0**2 * res.cofactors.image_blocks(im, im, res.layout.eo_offset)  # (n, 6, 6)
     # φ, ω, κ as functions of the right-multiplied rotation increment: numerical Jacobian.
     eps = 1e-7
     jac = np.zeros((n, 3, 3))
@@ -191,7 +194,7 @@ def residual_cofactors(res: AdjustmentResult, chunk: int = 4000) -> np.ndarray:
     Q_ṽṽ = I − Ã Q Ãᵀ in the weighted form (P = I); its diagonal are the redundancy numbers.
     """
     ne = res.normal
-    if ne is None or res.Qcc is None:
+    if ne is None or res.cofactors is None:
         raise OptionsError("residual cofactors need an adjustment run with covariance=True")
     m = len(res.Vinv)
     vinv = sp.bsr_matrix((res.Vinv, np.arange(m), np.arange(m + 1)), shape=(3 * m, 3 * m)).tocsr()
@@ -205,14 +208,15 @@ def residual_cofactors(res: AdjustmentResult, chunk: int = 4000) -> np.ndarray:
     h[:, 0] = np.asarray(vx.multiply(bx).sum(axis=1)).ravel()
     h[:, 1] = np.asarray(vy.multiply(by).sum(axis=1)).ravel()
     h[:, 2] = np.asarray(vx.multiply(by).sum(axis=1)).ravel()
-    if res.Qcc.size:
+    if res.cofactors.n:
+        Q = res.cofactors.dense()
         Ut = (ne.Jc - JpV @ ne.W.T).tocsr()
         step = 2 * (chunk // 2)
         for s in range(0, Ut.shape[0], step):
             u = Ut[s : s + step]
             if not u.nnz:
                 continue
-            uq = np.asarray(u @ res.Qcc)
+            uq = np.asarray(u @ Q)
             ud = u.toarray()
             o = s // 2
             n = u.shape[0] // 2
@@ -257,7 +261,7 @@ def _mean_variance_ratio(res: AdjustmentResult, sel: np.ndarray, axis: int, r: n
     p = ne.Jp.T @ z
     vp = np.einsum("pab,pb->pa", res.Vinv, p.reshape(-1, 3)).ravel()
     y = ne.Jc.T @ z - ne.W @ vp
-    q = z @ z - y @ (res.Qcc @ y) - p @ vp
+    q = z @ z - y @ res.cofactors.dot(y) - p @ vp
     return float(np.sum(r[sel, axis] * d**2) / q) if q > 0 else float("nan")
 
 
@@ -278,7 +282,7 @@ def ts_test(res: AdjustmentResult, k: int = 3, convention: str = "corrected", r:
         raise OptionsError(f"the number of sub-areas per side must be ≥ 1, got {k}")
     if convention not in ("corrected", "classic"):
         raise OptionsError(f"TS convention must be 'corrected' or 'classic', got {convention!r}")
-    can_correct = res.normal is not None and res.Qcc is not None
+    can_correct = res.normal is not None and res.cofactors is not None
     if convention == "corrected" and not can_correct:
         convention = "classic"
     if convention == "corrected" and r is None:

@@ -1,0 +1,106 @@
+"""The selected inverse (Takahashi on the pattern of the factor) against the dense inverse."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from orthoap import AdjustOptions, SimulationSpec, adjust, simulate_block, with_ap_set
+from orthoap import linalg
+from orthoap.adaptive import estimate_correlations
+from orthoap.cofactors import PatternError, SelectedCofactors, cofactors, selected_inverse
+from orthoap.statistics import ap_table, f_test, orientation_table, redundancy_numbers, ts_test
+
+BACKENDS = ["sparse"] + (["cholmod"] if linalg.HAVE_CHOLMOD else [])
+
+
+def _spd(n_img: int, g: int, seed: int) -> sp.csr_matrix:
+    """An SPD matrix shaped like a reduced camera system: 6 × 6 image blocks on a strip graph, g dense rows."""
+    rng = np.random.default_rng(seed)
+    n = 6 * n_img + g
+    a = np.zeros((n, n))
+    for i in range(n_img):
+        a[6 * i : 6 * i + 6, 6 * i : 6 * i + 6] = rng.normal(size=(6, 6)) / 2
+        for j in (i + 1, i + 2, i + 7):  # neighbours along and across strips
+            if j < n_img:
+                b = rng.normal(size=(6, 6))
+                a[6 * i : 6 * i + 6, 6 * j : 6 * j + 6] = b
+    a[:, 6 * n_img :] = rng.normal(size=(n, g)) * 0.3
+    a = a + a.T
+    a += np.diag(np.abs(a).sum(axis=1) + 1.0)  # diagonally dominant
+    return sp.csr_matrix(np.triu(a))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("g", [0, 12])
+def test_selected_inverse_equals_dense_on_the_pattern(monkeypatch, backend, g):
+    S = _spd(40, g, seed=g)
+    full = S.toarray()
+    full = full + np.triu(full, 1).T
+    ref = np.linalg.inv(full)
+    if backend == "sparse":
+        monkeypatch.setattr(linalg, "HAVE_CHOLMOD", False)
+    q = cofactors(S, upper=True, method="sparse", form="selected")
+    assert isinstance(q, SelectedCofactors)
+    assert q.factor.method == backend
+    # every stored entry, mapped back through the permutation
+    cols = np.repeat(np.arange(q.n), np.diff(q.indptr))
+    i, j = q.perm[q.indices], q.perm[cols]
+    np.testing.assert_allclose(q.data, ref[i, j], rtol=1e-10, atol=1e-13 * np.abs(ref).max())
+    # the pattern holds every entry of S
+    r, c = np.nonzero(full)
+    np.testing.assert_allclose(q.take(r, c), ref[r, c], rtol=1e-10, atol=1e-13 * np.abs(ref).max())
+    np.testing.assert_allclose(q.diagonal(), np.diag(ref), rtol=1e-10)
+    im = np.arange(40)
+    blocks = ref[6 * im[:, None, None] + np.arange(6)[None, :, None], 6 * im[:, None, None] + np.arange(6)]
+    np.testing.assert_allclose(q.image_blocks(im, im), blocks, rtol=1e-10, atol=1e-13)
+    rows = q.rows([0, q.n - 1])
+    np.testing.assert_allclose(rows, ref[[0, q.n - 1]], rtol=1e-9, atol=1e-13)
+    y = np.random.default_rng(1).normal(size=q.n)
+    np.testing.assert_allclose(q.dot(y), ref @ y, rtol=1e-9, atol=1e-12)
+
+
+def test_entry_off_the_pattern_is_refused():
+    S = _spd(30, 0, seed=3)
+    q = cofactors(S, upper=True, method="sparse", form="selected")
+    with pytest.raises(PatternError):
+        q.take(np.array([0]), np.array([6 * 29]))  # images 0 and 29 share nothing: not in L's pattern
+
+
+def test_selected_inverse_of_a_diagonal_and_a_dense_factor():
+    """Two extremes: one column per supernode (diagonal) and one supernode (dense lower triangle)."""
+    d = np.array([4.0, 9.0, 16.0])
+    L = sp.csc_matrix(np.diag(np.sqrt(d)))
+    np.testing.assert_allclose(selected_inverse(L.indptr, L.indices, L.data), 1 / d)
+    a = np.array([[4.0, 2.0, 0.4], [2.0, 5.0, 1.0], [0.4, 1.0, 3.0]])
+    L = sp.csc_matrix(np.linalg.cholesky(a))
+    L.sort_indices()
+    z = sp.csc_matrix((selected_inverse(L.indptr, L.indices, L.data), L.indices, L.indptr), shape=(3, 3)).toarray()
+    np.testing.assert_allclose(z, np.tril(np.linalg.inv(a)), rtol=1e-12, atol=1e-15)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    sim = simulate_block(SimulationSpec(strips=3, photos=8, grid="dense", points_per_image=60, side_overlap=0.3))
+    blk = with_ap_set(sim.block, "ebner12")
+    dense = adjust(blk, AdjustOptions(cofactors="dense"))
+    sel = adjust(blk, AdjustOptions(cofactors="selected"))
+    return dense, sel
+
+
+def test_statistics_agree_between_the_two_forms(pair):
+    dense, sel = pair
+    assert isinstance(sel.cofactors, SelectedCofactors)
+    np.testing.assert_allclose(sel.point_cov, dense.point_cov, rtol=1e-8, atol=1e-14)
+    a, b = ap_table(dense), ap_table(sel)
+    np.testing.assert_allclose([r["sigma"] for r in b], [r["sigma"] for r in a], rtol=1e-9)
+    np.testing.assert_allclose([r["max_corr"] for r in b], [r["max_corr"] for r in a], rtol=1e-7)
+    assert [r["max_corr_with"] for r in b] == [r["max_corr_with"] for r in a]
+    oa, ob = orientation_table(dense), orientation_table(sel)
+    np.testing.assert_allclose(ob["sigma_C"], oa["sigma_C"], rtol=1e-9)
+    np.testing.assert_allclose(ob["sigma_opk_arcmin"], oa["sigma_opk_arcmin"], rtol=1e-9)
+    assert f_test(sel)["F"] == pytest.approx(f_test(dense)["F"], rel=1e-9)
+    np.testing.assert_allclose(redundancy_numbers(sel), redundancy_numbers(dense), rtol=1e-7, atol=1e-10)
+    assert ts_test(sel)["all"] == pytest.approx(ts_test(dense)["all"], rel=1e-7)
+    ca, cb = estimate_correlations(dense), estimate_correlations(sel)
+    assert cb["max_ap_ap"]["value"] == pytest.approx(ca["max_ap_ap"]["value"], rel=1e-7)
+    np.testing.assert_allclose(sel.Qcc, dense.Qcc, rtol=1e-8, atol=1e-12 * np.abs(dense.Qcc).max())
