@@ -80,9 +80,9 @@ def _stacked(a: np.ndarray, b: np.ndarray, transpose_a: bool) -> np.ndarray:
     if transpose_a:
         out = a[head:].T @ b[head:]
         if p:
-            out = out + np.matmul(
-                a[:head].reshape(p, step, -1).transpose(0, 2, 1), b[:head].reshape(p, step, -1)
-            ).sum(axis=0)
+            out = out + np.matmul(a[:head].reshape(p, step, -1).transpose(0, 2, 1), b[:head].reshape(p, step, -1)).sum(
+                axis=0
+            )
         return out
     out = np.empty((K, b.shape[1]))
     if p:

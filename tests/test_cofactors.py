@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from orthoap import AdjustOptions, SimulationSpec, adjust, simulate_block, with_ap_set
-from orthoap import linalg
+from orthoap import AdjustOptions, SimulationSpec, adjust, linalg, simulate_block, with_ap_set
 from orthoap.adaptive import estimate_correlations
 from orthoap.cofactors import PatternError, SelectedCofactors, cofactors, selected_inverse
 from orthoap.statistics import ap_table, f_test, orientation_table, redundancy_numbers, ts_test
