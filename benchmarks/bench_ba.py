@@ -29,8 +29,10 @@ cost reduction of the accepted step below ftol), ``step_tol = 0``. Both have
 Precision output: COLMAP's ``estimate_ba_covariance`` (pose covariances from the
 inverse of the Cholesky factor of the reduced camera matrix, point
 covariances conditional on the cameras) against orthoap's covariance step
-(``Qcc`` of every orientation and AP unknown, the full 3 × 3 marginal
-covariance of every point), each timed alone after the adjustment.
+(``orthoap.covariance``: the normal equations at the solution, the rank check,
+Qcc of every orientation and AP unknown as a selected inverse on the pattern
+of the factor, and the full 3 × 3 marginal covariance of every point), each
+timed alone after the adjustment.
 
 Usage: ``python benchmarks/bench_ba.py --images 200,800,3200 --json OUT.json``
 (``--images 50`` is a quick smoke run).
@@ -341,9 +343,12 @@ def run_orthoap(path: str, aps: str, ftol: float, max_iter: int, covariance: boo
     out["peak_rss_mb"] = _peak_rss_mb()
     if covariance:
         t0 = time.perf_counter()
-        Qcc, point_cov = adjustment._covariance(res.normal, res.layout, opt, res.sigma0)
+        full = adjustment.covariance(res, opt)
         out["covariance_s"] = time.perf_counter() - t0
-        out["covariance_ok"] = bool(np.all(np.isfinite(np.diagonal(Qcc)))) and bool(np.all(np.isfinite(point_cov)))
+        out["covariance_form"] = type(full.cofactors).__name__
+        out["covariance_ok"] = bool(np.all(np.isfinite(full.cofactors.diagonal()))) and bool(
+            np.all(np.isfinite(full.point_cov))
+        )
         out["peak_rss_cov_mb"] = _peak_rss_mb()
     return out
 

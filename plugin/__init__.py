@@ -6,7 +6,7 @@ statistics and a block simulator. See ``shared/spec/ap-models.md`` for the
 mathematics and the README for conventions.
 """
 
-from .adjustment import AdjustmentResult, AdjustOptions, Layout, adjust
+from .adjustment import AdjustmentResult, AdjustOptions, Layout, adjust, covariance
 from .ap import AP_SET_NAMES, APSet, ap_set, standard_grid
 from .block import Block, control_sigma, with_ap_set
 from .camera import Camera
@@ -24,6 +24,7 @@ __all__ = [
     "AdjustOptions",
     "Layout",
     "adjust",
+    "covariance",
     "Block",
     "control_sigma",
     "with_ap_set",

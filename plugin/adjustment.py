@@ -38,7 +38,7 @@ from .model import (
 )
 from .rotation import exp_so3
 
-__all__ = ["AdjustOptions", "AdjustmentResult", "Layout", "adjust", "linearise", "TERMINATION_MESSAGES"]
+__all__ = ["AdjustOptions", "AdjustmentResult", "Layout", "adjust", "covariance", "linearise", "TERMINATION_MESSAGES"]
 
 log = logging.getLogger("orthoap")
 
@@ -427,6 +427,30 @@ def _covariance(ne: _Normal, lay: Layout, opt: AdjustOptions, sigma0: float) -> 
     return Qcc, point_cov
 
 
+def _solution_normal(ne: _Normal) -> np.ndarray:
+    """Complete the normal equations at the solution (W of the block-structured form); returns V⁻¹."""
+    if ne.W is None:  # block-structured normal equations: W once, at the solution
+        ne.W = ne.parts.w_sparse()
+    return np.linalg.inv(ne.V)
+
+
+def covariance(res: AdjustmentResult, options: AdjustOptions | None = None) -> AdjustmentResult:
+    """``res`` with the precision output added: Qcc (``cofactors``), every point's 3 × 3 covariance.
+
+    The separate call after ``adjust(..., AdjustOptions(covariance=False))``; it builds the normal
+    equations at the solution when the adjustment did not keep them. ``options``: the ones ``adjust``
+    ran with (their ``solver``, ``rank_tol`` and ``cofactors`` are used; the layout is ``res.layout``).
+    """
+    opt = options or AdjustOptions()
+    opt.check()
+    ne = res.normal
+    if ne is None:
+        ne = _normal(res.block, res.layout, _weights(res.block, res.sigma_ref))
+    Vinv = _solution_normal(ne)
+    Qcc, point_cov = _covariance(ne, res.layout, opt, res.sigma0)
+    return replace(res, cofactors=Qcc, point_cov=point_cov, normal=ne, Vinv=Vinv)
+
+
 def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResult:
     """Adjust ``block``; refuse (DatumError / RankDeficientError) when it is not determinable."""
     t0 = time.perf_counter()
@@ -485,21 +509,19 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         log.info(
             "iteration %d: sigma0 %.4g %s, largest step effect %.3g σ", it, s0, block.image_units, max_move / sigma_ref
         )
+        status = 1 if max_move <= opt.step_tol * sigma_ref else 2 if rel < opt.ftol else 0
+        if status and not opt.covariance:
+            ne = None  # converged: the normal equations at the solution are left to ``covariance``
+            break
         ne = _normal(state, lay, w)
-        if max_move <= opt.step_tol * sigma_ref:
-            status = 1
+        if status:
             break
-        if rel < opt.ftol:
-            status = 2
-            break
-    cost_final = ne.cost
-    sigma0 = float(np.sqrt(cost_final / red)) if red > 0 else float("nan")
+    sigma0 = float(np.sqrt(cost / red)) if red > 0 else float("nan")
     pred = predict(state)
     v = pred.xy - block.obs_xy
-    Qcc = point_cov = None
-    Vinv = np.linalg.inv(ne.V)
-    if ne.W is None:  # block-structured normal equations: W once, at the solution
-        ne.W = ne.parts.w_sparse()
+    Qcc = point_cov = Vinv = None
+    if ne is not None:
+        Vinv = _solution_normal(ne)
     if opt.covariance:
         Qcc, point_cov = _covariance(ne, lay, opt, sigma0)
     ctl = state.X[block.control_point] - block.control_xyz if block.control_point.size else np.zeros((0, 3))

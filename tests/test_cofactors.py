@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from orthoap import AdjustOptions, SimulationSpec, adjust, linalg, simulate_block, with_ap_set
+from orthoap import AdjustOptions, SimulationSpec, adjust, covariance, linalg, simulate_block, with_ap_set
 from orthoap.adaptive import estimate_correlations
 from orthoap.cofactors import PatternError, SelectedCofactors, cofactors, selected_inverse
 from orthoap.statistics import ap_table, f_test, orientation_table, redundancy_numbers, ts_test
@@ -103,3 +103,19 @@ def test_statistics_agree_between_the_two_forms(pair):
     ca, cb = estimate_correlations(dense), estimate_correlations(sel)
     assert cb["max_ap_ap"]["value"] == pytest.approx(ca["max_ap_ap"]["value"], rel=1e-7)
     np.testing.assert_allclose(sel.Qcc, dense.Qcc, rtol=1e-8, atol=1e-12 * np.abs(dense.Qcc).max())
+
+
+def test_covariance_as_a_separate_call_equals_the_one_in_adjust(pair):
+    dense, _ = pair
+    blk = with_ap_set(
+        simulate_block(SimulationSpec(strips=3, photos=8, grid="dense", points_per_image=60, side_overlap=0.3)).block,
+        "ebner12",
+    )
+    opt = AdjustOptions(cofactors="dense", covariance=False)
+    bare = adjust(blk, opt)
+    assert bare.cofactors is None and bare.point_cov is None and bare.normal is None
+    assert bare.sigma0 == pytest.approx(dense.sigma0, rel=1e-12)
+    full = covariance(bare, opt)
+    np.testing.assert_allclose(full.point_cov, dense.point_cov, rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(full.Qcc, dense.Qcc, rtol=1e-8, atol=1e-12 * np.abs(dense.Qcc).max())
+    assert [r["sigma"] for r in ap_table(full)] == pytest.approx([r["sigma"] for r in ap_table(dense)], rel=1e-9)
