@@ -155,9 +155,23 @@ class _Normal:
     V: np.ndarray  # (n_pt, 3, 3)
     gc: np.ndarray  # -Jcᵀ r
     gp: np.ndarray  # (n_pt, 3)
-    Jc: sp.csr_matrix
+    jc: object  # Jc as CSR, or a zero-argument function that builds it (on first use of ``Jc``)
     Jp: sp.csr_matrix
     cost: float
+
+    @property
+    def Jc(self) -> sp.csr_matrix:
+        if callable(self.jc):
+            self.jc = self.jc()
+        return self.jc
+
+    @Jc.setter
+    def Jc(self, value) -> None:
+        self.jc = value
+
+    def jc_dot(self, dc: np.ndarray) -> np.ndarray:
+        """Jc dc, from the blocks when there are (no CSR needed)."""
+        return self.parts.jc_dot(dc) if self.parts is not None else self.Jc @ dc
 
 
 def _weights(block: Block, sigma_ref: float):
@@ -499,7 +513,7 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         if not accepted:
             status = -1
             break
-        jd = ne.Jc @ dc + ne.Jp @ (dp * lay.free_point).ravel()
+        jd = ne.jc_dot(dc) + ne.Jp @ (dp * lay.free_point).ravel()
         max_move = float(np.max(np.abs(jd), initial=0.0))
         rel = (cost - new_cost) / max(cost, 1e-300)
         state, cost = trial, new_cost

@@ -655,7 +655,7 @@ class BlockSchur:
     """
 
     def __init__(self, st: SchurStructure, A, B: np.ndarray, cams: list[CameraBlock], r: np.ndarray):
-        self.st, self.cams = st, cams
+        self.st, self.cams, self.A = st, cams, A
         n, m, g = (st.n_img if st.eo else 0), st.n_pt, st.n_glob
         k = len(B)
         self.Ugg = np.zeros((g, g))
@@ -681,6 +681,17 @@ class BlockSchur:
         del pv
         self.Uee, self.Ueg = np.ascontiguousarray(ue[:, :, :6]), np.ascontiguousarray(ue[:, :, 7:])
         self.gc = np.concatenate([-ue[:, :, 6].ravel(), -gcg])
+
+    def jc_dot(self, dc: np.ndarray) -> np.ndarray:
+        """Jc dc (2k,) from the blocks: A_o dc_e(image o) + J_g,o dc_g."""
+        st = self.st
+        n, k = (st.n_img if st.eo else 0), len(self.WeT)
+        out = np.zeros((k, 2))
+        if n:
+            out += np.matmul(self.A, dc[: 6 * n].reshape(n, 6)[st.obs_image][:, :, None])[:, :, 0]
+        for cb in self.cams:
+            out[cb.obs] += sdot(cb.J.reshape(-1, cb.g), dc[6 * n + cb.col : 6 * n + cb.col + cb.g]).reshape(-1, 2)
+        return out.ravel()
 
     def _camera_rows(self, sl: slice, k: int) -> np.ndarray:
         """The camera-wide Jacobian of the observations ``sl`` as (c, 2, g) (zero where a camera has none)."""
@@ -784,10 +795,10 @@ class BlockSchur:
                 blocks[st.diag_block[:, None], d, d] += lam * self.Uee[:, d, d]
             YT = self._yt(Vinv)
             self._pair_sums(YT, blocks)
-            gw = np.concatenate([self.gp[:, :, None], self.Wg], axis=2)  # (m, 3, 1 + g)
             for sl, ui, ii, _, _ in st.obs_chunks():
                 # W_e V⁻¹ gp = Y gp and W_e V⁻¹ W_g = Y W_g: one product
-                t = seg_outer(YT[sl], gw[op[sl]], ii, len(ui))
+                gw = np.concatenate([self.gp[op[sl], :, None], self.Wg[op[sl]]], axis=2)  # (c, 3, 1 + g)
+                t = seg_outer(YT[sl], gw, ii, len(ui))
                 rhs_e[ui] -= t[:, :, 0]
                 seg[ui] -= t[:, :, 1:]
         Sgg = self.Ugg.copy()
@@ -795,9 +806,10 @@ class BlockSchur:
         if g:
             if lam > 0:
                 Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
-            Wf = self.Wg.reshape(-1, g)
-            Sgg -= tdot(Wf, np.matmul(Vinv, self.Wg).reshape(-1, g))
-            rhs_g -= tdot(Wf, u.ravel())
+            for a in range(0, len(self.Wg), _CHUNK // 4):  # in pieces: no (m, 3, g) temporary
+                Wc = self.Wg[a : a + _CHUNK // 4]
+                Sgg -= tdot(Wc.reshape(-1, g), np.matmul(Vinv[a : a + _CHUNK // 4], Wc).reshape(-1, g))
+            rhs_g -= tdot(self.Wg.reshape(-1, g), u.ravel())
         src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
         return S, np.concatenate([rhs_e.ravel(), rhs_g])

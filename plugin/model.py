@@ -295,7 +295,8 @@ def _uniform_columns(block: Block, io_offset, ap_offset, ne: int):
 def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndarray, n_cols: int, cache: dict):
     """Weighted residuals and Jacobian written straight into the CSR buffers (no intermediate copies).
 
-    Returns (r, Jc, A, cams, B) as ``weighted_jacobian`` plus r (k, 2) and B (k, 2, 3);
+    Returns (r, Jc, A, cams, B) as ``weighted_jacobian`` plus r (k, 2) and B (k, 2, 3); Jc is a
+    function that builds the CSR matrix when the rows are wide (its index arrays would double the memory);
     None when the cameras' unknown columns differ (use ``predict`` + ``weighted_jacobian``).
     ``cache`` keeps the constant index arrays of Jc and Jp between iterations.
     """
@@ -343,18 +344,24 @@ def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndar
     data *= w_obs[:, :, None]
     B *= w_obs[:, :, None]
     key = ("jc", k, L, eo, first, n_cols)
-    if key in cache:
-        indices, indptr = cache[key]
-    else:
+
+    def indices() -> tuple[np.ndarray, np.ndarray]:
         idx_t = np.int32 if max(2 * k * L, n_cols) < 2**31 - 1 else np.int64
         ind = np.empty((k, 2, L), idx_t)
         if eo:
             ind[:, :, :6] = 6 * oi[:, None, None] + np.arange(6)
         ind[:, :, e6:] = ne + first + np.arange(g)
-        indices, indptr = ind.ravel(), np.arange(0, 2 * k * L + 1, L, dtype=idx_t) if L else np.zeros(2 * k + 1, idx_t)
-        if L <= 24:  # kept between iterations unless large (Grün's 44 APs: rebuilt, to bound the memory)
-            cache[key] = (indices, indptr)
-    Jc = sp.csr_matrix((data.ravel(), indices, indptr), shape=(2 * k, n_cols))
+        return ind.ravel(), np.arange(0, 2 * k * L + 1, L, dtype=idx_t) if L else np.zeros(2 * k + 1, idx_t)
+
+    def build() -> sp.csr_matrix:
+        return sp.csr_matrix((data.ravel(), *indices()), shape=(2 * k, n_cols))
+
+    if L <= 24:  # index arrays kept between iterations, unless wide (Grün's 44 APs: built only when asked for)
+        if key not in cache:
+            cache[key] = indices()
+        Jc = sp.csr_matrix((data.ravel(), *cache[key]), shape=(2 * k, n_cols))
+    else:
+        Jc = build
     A = data[:, :, :6] if eo else None
     cb = [CameraBlock(np.arange(k), first, data[:, :, e6:])] if g else []
     return r, Jc, A, cb, B
