@@ -576,15 +576,36 @@ def cached_structure(obs_image, obs_point, n_img: int, n_pt: int, n_glob: int, e
 
 @dataclass
 class CameraBlock:
-    """The camera-wide unknowns (interior orientation, APs) of one camera's observations."""
+    """The camera-wide unknowns (interior orientation, APs) of one camera's observations, weighted.
+
+    Each image row keeps only the columns it can depend on: Grün's and Ebner's APs act on x or on y
+    alone except a few, and x0 / y0 on one row each. ``jx`` (n_j, wx) are the x rows on the camera
+    columns ``cx``, ``jy`` (n_j, wy) the y rows on ``cy`` (local: 0..g-1; ``col`` is the camera's first
+    column among the camera-wide unknowns).
+    """
 
     obs: np.ndarray  # (n_j,) observation indices
-    col: int  # first column among the camera-wide unknowns
-    J: np.ndarray  # (n_j, 2, g_j) weighted Jacobian
+    col: int
+    g: int
+    jx: np.ndarray
+    cx: np.ndarray
+    jy: np.ndarray
+    cy: np.ndarray
 
-    @property
-    def g(self) -> int:
-        return self.J.shape[2]
+    @classmethod
+    def from_dense(cls, obs: np.ndarray, col: int, J: np.ndarray) -> CameraBlock:
+        """From a dense (n_j, 2, g) Jacobian: each row keeps the columns that are not all zero."""
+        cx = np.flatnonzero(np.any(J[:, 0] != 0, axis=0))
+        cy = np.flatnonzero(np.any(J[:, 1] != 0, axis=0))
+        return cls(obs, col, J.shape[2], np.ascontiguousarray(J[:, 0, cx]), cx, np.ascontiguousarray(J[:, 1, cy]), cy)
+
+    def dense(self, rows=slice(None)) -> np.ndarray:
+        """(n, 2, g) with the zeros filled in, for the observations ``rows`` (indices into ``obs``)."""
+        jx, jy = self.jx[rows], self.jy[rows]
+        out = np.zeros((len(jx), 2, self.g))
+        out[:, 0, self.cx] = jx
+        out[:, 1, self.cy] = jy
+        return out
 
 
 def _t(x: np.ndarray) -> np.ndarray:
@@ -656,31 +677,49 @@ class BlockSchur:
 
     def __init__(self, st: SchurStructure, A, B: np.ndarray, cams: list[CameraBlock], r: np.ndarray):
         self.st, self.cams, self.A = st, cams, A
+        self._we = None
         n, m, g = (st.n_img if st.eo else 0), st.n_pt, st.n_glob
         k = len(B)
         self.Ugg = np.zeros((g, g))
-        pv = np.zeros((m, 3, 4 + g))  # [V | −gp | W_g] per point
-        ue = np.zeros((n, 6, 7 + g))  # [U_ee | −gc_e | U_eg] per image
-        gcg = np.zeros(g)
         self.WeT = np.empty((k, 3, 6)) if n else np.zeros((k, 3, 0))
-        r3 = r[:, :, None]
+        one = len(cams) == 1 and cams[0].g == g and len(cams[0].obs) == k
+        # Per image row (x, then y): [V | −gp | W_g on that row's columns] per point,
+        # [U_ee | −gc_e | U_eg on that row's columns] per image.
+        cols = (cams[0].cx, cams[0].cy) if one else (np.arange(g), np.arange(g))
+        pv = [np.zeros((m, 3, 4 + len(c))) for c in cols]
+        ue = [np.zeros((n, 6, 7 + len(c))) for c in cols]
+        gcg = np.zeros(g)
         for sl, ui, ii, up, ip in st.obs_chunks():
-            Jg = self._camera_rows(sl, k)
-            Bc, rc = np.ascontiguousarray(B[sl]), r3[sl]
-            pv[up] += seg_outer(Bc, np.concatenate([Bc, rc, Jg], axis=2), ip, len(up))
-            if g:
-                Jf = Jg.reshape(-1, g)
-                self.Ugg += tdot(Jf, Jf)
-                gcg += tdot(Jf, rc.ravel())
+            Jg = None if one else self._camera_rows(sl, k)
+            for row in (0, 1):
+                jr = (cams[0].jx if row == 0 else cams[0].jy)[sl] if one else Jg[:, row]
+                Br = np.ascontiguousarray(B[sl, row : row + 1])  # (c, 1, 3)
+                rr = r[sl, row, None, None]  # (c, 1, 1)
+                pv[row][up] += seg_outer(Br, np.concatenate([Br, rr, jr[:, None, :]], axis=2), ip, len(up))
+                if g:
+                    c = cols[row]
+                    self.Ugg[np.ix_(c, c)] += tdot(jr, jr)
+                    gcg[c] += tdot(jr, rr.ravel())
+                if n:
+                    Ar = np.ascontiguousarray(A[sl, row : row + 1])
+                    ue[row][ui] += seg_outer(Ar, np.concatenate([Ar, rr, jr[:, None, :]], axis=2), ii, len(ui))
             if n:
-                Ac = np.ascontiguousarray(A[sl])
-                ue[ui] += seg_outer(Ac, np.concatenate([Ac, rc, Jg], axis=2), ii, len(ui))
-                self.WeT[sl] = np.matmul(_t(Bc), Ac)
-        self.V, self.gp = np.ascontiguousarray(pv[:, :, :3]), -pv[:, :, 3]
-        self.Wg = np.ascontiguousarray(pv[:, :, 4:])
+                self.WeT[sl] = np.matmul(_t(B[sl]), A[sl])
+        self.V = pv[0][:, :, :3] + pv[1][:, :, :3]
+        self.gp = -(pv[0][:, :, 3] + pv[1][:, :, 3])
+        self.Wg = np.empty((m, 3, g))
+        if g:  # scatter each row's columns: a product with a 0/1 matrix, in pieces, beats fancy indexing here
+            sel = np.zeros((len(cols[0]) + len(cols[1]), g))
+            sel[np.arange(len(sel)), np.concatenate(cols)] = 1.0
+            for a in range(0, m, _CHUNK // 4):
+                both = np.concatenate([pv[0][a : a + _CHUNK // 4, :, 4:], pv[1][a : a + _CHUNK // 4, :, 4:]], axis=2)
+                self.Wg[a : a + _CHUNK // 4] = sdot(both.reshape(-1, len(sel)), sel).reshape(-1, 3, g)
         del pv
-        self.Uee, self.Ueg = np.ascontiguousarray(ue[:, :, :6]), np.ascontiguousarray(ue[:, :, 7:])
-        self.gc = np.concatenate([-ue[:, :, 6].ravel(), -gcg])
+        self.Uee = ue[0][:, :, :6] + ue[1][:, :, :6]
+        self.Ueg = np.zeros((n, 6, g))
+        for row in (0, 1):
+            self.Ueg[:, :, cols[row]] += ue[row][:, :, 7:]
+        self.gc = np.concatenate([-(ue[0][:, :, 6] + ue[1][:, :, 6]).ravel(), -gcg])
 
     def jc_dot(self, dc: np.ndarray) -> np.ndarray:
         """Jc dc (2k,) from the blocks: A_o dc_e(image o) + J_g,o dc_g."""
@@ -690,18 +729,18 @@ class BlockSchur:
         if n:
             out += np.matmul(self.A, dc[: 6 * n].reshape(n, 6)[st.obs_image][:, :, None])[:, :, 0]
         for cb in self.cams:
-            out[cb.obs] += sdot(cb.J.reshape(-1, cb.g), dc[6 * n + cb.col : 6 * n + cb.col + cb.g]).reshape(-1, 2)
+            dg = dc[6 * n + cb.col : 6 * n + cb.col + cb.g]
+            out[cb.obs, 0] += sdot(cb.jx, dg[cb.cx])
+            out[cb.obs, 1] += sdot(cb.jy, dg[cb.cy])
         return out.ravel()
 
     def _camera_rows(self, sl: slice, k: int) -> np.ndarray:
         """The camera-wide Jacobian of the observations ``sl`` as (c, 2, g) (zero where a camera has none)."""
         g = self.st.n_glob
-        if len(self.cams) == 1 and self.cams[0].g == g and len(self.cams[0].obs) == k:
-            return np.ascontiguousarray(self.cams[0].J[sl])
         out = np.zeros((sl.stop - sl.start, 2, g))
         for cb in self.cams:
             lo, hi = np.searchsorted(cb.obs, [sl.start, sl.stop])
-            out[cb.obs[lo:hi] - sl.start, :, cb.col : cb.col + cb.g] = cb.J[lo:hi]
+            out[cb.obs[lo:hi] - sl.start, :, cb.col : cb.col + cb.g] = cb.dense(slice(lo, hi))
         return out
 
     # ---------------------------------------------------------------- sizes and sparse forms
@@ -739,6 +778,31 @@ class BlockSchur:
         coo = (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols)))
         return sp.csr_matrix(coo, shape=(self.n, self.n))
 
+    def we_sparse(self, it=np.int32) -> sp.csr_matrix:
+        """W_e = J_eᵀJp (6n × 3m) as CSR: row 6i + a holds the observations of image i, 3 entries each."""
+        if self._we is not None and self._we.indices.dtype == it:
+            return self._we
+        st = self.st
+        key = ("we", np.dtype(it).str)
+        if key not in st.extra:  # the pattern and the scatter positions: the same for every state
+            k = len(self.WeT)
+            o = st.img_order
+            cnt = np.bincount(st.obs_image, minlength=st.n_img)
+            indptr = np.concatenate([[0], np.cumsum(np.repeat(3 * cnt, 6))]).astype(it)
+            seg = np.repeat(np.arange(st.n_img), cnt)  # image of each sorted observation
+            j = (np.arange(k) - np.concatenate([[0], np.cumsum(cnt)])[:-1][seg]).astype(it)
+            pos = indptr[6 * seg[:, None] + np.arange(6)][:, :, None] + 3 * j[:, None, None] + np.arange(3, dtype=it)
+            ie = np.empty(int(indptr[-1]), it)
+            ie[pos] = (3 * st.obs_point[o]).astype(it)[:, None, None] + np.arange(3, dtype=it)
+            inv = np.empty(len(ie), it)  # de = WeT-data[inv]: a gather in CSR order
+            src = o.astype(it)[:, None, None] * 18 + np.arange(6, dtype=it)[:, None] + 6 * np.arange(3, dtype=it)
+            inv[pos.ravel()] = src.ravel()  # entry (row 6i + a, column 3p + b) is WeT[o, b, a]
+            st.extra[key] = (ie, indptr, inv)
+        ie, indptr, inv = st.extra[key]
+        de = self.WeT.ravel()[inv]
+        self._we = sp.csr_matrix((de, ie, indptr), shape=(6 * st.n_img, 3 * st.n_pt))
+        return self._we
+
     def w_sparse(self) -> sp.csr_matrix:
         """W = JcᵀJp (n × 3m), built directly as CSR (32-bit indices where they fit)."""
         st = self.st
@@ -747,18 +811,8 @@ class BlockSchur:
         it = np.int32 if 18 * k + 3 * m * g < 2**31 - 1 and 3 * m < 2**31 - 1 else np.int64
         data, idx, indptr = [np.zeros(0)], [np.zeros(0, it)], np.zeros(1, it)
         if ne:
-            o = st.img_order  # EO rows 6i + a: the observations of image i, 3 entries each
-            cnt = np.bincount(st.obs_image, minlength=st.n_img)
-            indptr = np.concatenate([[0], np.cumsum(np.repeat(3 * cnt, 6))]).astype(it)
-            seg = np.repeat(np.arange(st.n_img), cnt)  # image of each sorted observation
-            j = (np.arange(k) - np.concatenate([[0], np.cumsum(cnt)])[:-1][seg]).astype(it)
-            pos = indptr[6 * seg[:, None] + np.arange(6)][:, :, None] + 3 * j[:, None, None] + np.arange(3, dtype=it)
-            de = np.empty(int(indptr[-1]))
-            ie = np.empty(int(indptr[-1]), it)
-            de[pos] = np.swapaxes(self.WeT[o], 1, 2)  # (k, 6, 3)
-            ie[pos] = (3 * st.obs_point[o]).astype(it)[:, None, None] + np.arange(3, dtype=it)
-            del pos
-            data, idx = [de], [ie]
+            we = self.we_sparse(it)
+            data, idx, indptr = [we.data], [we.indices], we.indptr
         if g:  # dense rows: every point coordinate
             data.append(np.moveaxis(self.Wg, 2, 0).ravel())
             idx.append(np.tile(np.arange(3 * m, dtype=it), g))
@@ -783,7 +837,7 @@ class BlockSchur:
     def reduced(self, lam: float, Vinv: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """(S, rhs): S = U + λ diag U − W V_λ⁻¹ Wᵀ as its upper triangle (CSR), rhs = gc − W V_λ⁻¹ gp."""
         st = self.st
-        n, g, op = (st.n_img if st.eo else 0), st.n_glob, st.obs_point
+        n, g = (st.n_img if st.eo else 0), st.n_glob
         u = np.matmul(Vinv, self.gp[:, :, None])  # (m, 3, 1)
         blocks = np.zeros((len(st.block_row), 6, 6))
         seg = self.Ueg.copy()
@@ -795,20 +849,25 @@ class BlockSchur:
                 blocks[st.diag_block[:, None], d, d] += lam * self.Uee[:, d, d]
             YT = self._yt(Vinv)
             self._pair_sums(YT, blocks)
-            for sl, ui, ii, _, _ in st.obs_chunks():
-                # W_e V⁻¹ gp = Y gp and W_e V⁻¹ W_g = Y W_g: one product
-                gw = np.concatenate([self.gp[op[sl], :, None], self.Wg[op[sl]]], axis=2)  # (c, 3, 1 + g)
-                t = seg_outer(YT[sl], gw, ii, len(ui))
-                rhs_e[ui] -= t[:, :, 0]
-                seg[ui] -= t[:, :, 1:]
+            # W_e V⁻¹ gp and W_e V⁻¹ W_g: one sparse × dense product, in column pieces
+            we = self.we_sparse()
+            z = np.empty((len(self.gp), 3, 1 + g))
+            z[:, :, 0] = u[:, :, 0]
+            for a in range(0, len(self.Wg), _CHUNK // 4):
+                z[a : a + _CHUNK // 4, :, 1:] = np.matmul(Vinv[a : a + _CHUNK // 4], self.Wg[a : a + _CHUNK // 4])
+            z = z.reshape(-1, 1 + g)
+            t = (we @ z).reshape(n, 6, 1 + g)
+            rhs_e -= t[:, :, 0]
+            seg -= t[:, :, 1:]
         Sgg = self.Ugg.copy()
         rhs_g = self.gc[6 * n :].copy()
         if g:
             if lam > 0:
                 Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
-            for a in range(0, len(self.Wg), _CHUNK // 4):  # in pieces: no (m, 3, g) temporary
-                Wc = self.Wg[a : a + _CHUNK // 4]
-                Sgg -= tdot(Wc.reshape(-1, g), np.matmul(Vinv[a : a + _CHUNK // 4], Wc).reshape(-1, g))
+            if n:
+                Sgg -= tdot(self.Wg.reshape(-1, g), z[:, 1:])
+            else:
+                Sgg -= tdot(self.Wg.reshape(-1, g), np.matmul(Vinv, self.Wg).reshape(-1, g))
             rhs_g -= tdot(self.Wg.reshape(-1, g), u.ravel())
         src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))

@@ -268,7 +268,7 @@ def weighted_jacobian(pred: Prediction, block: Block, eo: bool, io_offset, ap_of
             pos = indptr[:-1].reshape(k, 2)[obs][:, :, None] + e6 + np.arange(g)
             data[pos] = J
             indices[pos] = col_idx
-        cams.append(CameraBlock(obs, first, J))
+        cams.append(CameraBlock.from_dense(obs, first, J))
     Jc = sp.csr_matrix((data.ravel(), indices.ravel(), indptr), shape=(2 * k, n_cols))
     return Jc, A, cams
 
@@ -293,12 +293,12 @@ def _uniform_columns(block: Block, io_offset, ap_offset, ne: int):
 
 
 def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndarray, n_cols: int, cache: dict):
-    """Weighted residuals and Jacobian written straight into the CSR buffers (no intermediate copies).
+    """Weighted residuals and Jacobian blocks of the block-structured normal equations (vectorised, no CSR).
 
     Returns (r, Jc, A, cams, B) as ``weighted_jacobian`` plus r (k, 2) and B (k, 2, 3); Jc is a
-    function that builds the CSR matrix when the rows are wide (its index arrays would double the memory);
+    function that builds the CSR matrix on first use (the iterations need only the blocks; the
+    camera blocks keep each image row's nonzero columns only, see ``CameraBlock``);
     None when the cameras' unknown columns differ (use ``predict`` + ``weighted_jacobian``).
-    ``cache`` keeps the constant index arrays of Jc and Jp between iterations.
     """
     ne = 6 * block.n_images if eo else 0
     col = _uniform_columns(block, io_offset, ap_offset, ne)
@@ -306,10 +306,16 @@ def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndar
         return None
     first, io, n_ap = col
     k, e6, g = block.n_obs, (6 if eo else 0), 3 * io + n_ap
-    L = e6 + g
     oi = block.obs_image
     RT, p, c, inv_z, f, ideal, xy = _project(block)
-    data = np.empty((k, 2, L))
+    # Camera-wide columns each image row depends on (local to the camera): c and x0 / y0, then the APs
+    # whose Δx / Δy is not identically zero.
+    ap_cam = next((cam.ap for cam in block.cameras if cam.ap.n), None) if n_ap else None
+    apx = np.flatnonzero(np.any(ap_cam.cx != 0, axis=(1, 2))) if n_ap else np.zeros(0, np.int64)
+    apy = np.flatnonzero(np.any(ap_cam.cy != 0, axis=(1, 2))) if n_ap else np.zeros(0, np.int64)
+    cx = np.concatenate([[0, 1] if io else [], 3 * io + apx]).astype(np.int64)
+    cy = np.concatenate([[0, 2] if io else [], 3 * io + apy]).astype(np.int64)
+    jx, jy = np.empty((k, len(cx))), np.empty((k, len(cy)))
     dd = None
     for j, cam in enumerate(block.cameras):
         if cam.ap.n == 0:
@@ -321,50 +327,46 @@ def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndar
         if dd is None:
             dd = np.zeros((k, 2, 2))
         dd[idx] = ddj
-        if n_ap:
-            rows = np.arange(k)[idx]
-            for a in range(0, len(rows), 1 << 15):  # in pieces: no (k, 2, n_ap) temporary
-                sl = rows[a : a + (1 << 15)]
-                data[sl, :, e6 + 3 * io : L] = ap_columns(cam.ap, mono[a : a + (1 << 15)])
+        if n_ap:  # one camera (checked above): its rows are all observations
+            Cx = cam.ap.cx.reshape(cam.ap.n, -1)[apx].T
+            Cy = cam.ap.cy.reshape(cam.ap.n, -1)[apy].T
+            jx[:, 2 * io :] = _tall(mono, Cx)
+            jy[:, 2 * io :] = _tall(mono, Cy)
         del mono
     r = (xy - block.obs_xy) * w_obs
     m = _d_ideal(f, inv_z, ideal, dd)
     B = np.matmul(m, RT)  # ∂/∂X
+    A = None
     if eo:
-        np.negative(B, out=data[:, :, :3])
-        _rot_part(m, p, data[:, :, 3:6])
+        A = np.empty((k, 2, 6))
+        np.negative(B, out=A[:, :, :3])
+        _rot_part(m, p, A[:, :, 3:6])
+        A *= w_obs[:, :, None]
     if io:
-        d_io = data[:, :, e6 : e6 + 3]
-        d_io[:, :, 0] = ideal / c[:, None]
+        d_c = ideal / c[:, None]
         if dd is not None:
-            d_io[:, :, 0] += np.einsum("kab,kb->ka", dd, d_io[:, :, 0])
-        d_io[:, :, 1:] = 0.0
-        d_io[:, 0, 1] = 1.0
-        d_io[:, 1, 2] = 1.0
-    data *= w_obs[:, :, None]
+            d_c = d_c + np.einsum("kab,kb->ka", dd, d_c)
+        jx[:, 0], jx[:, 1] = d_c[:, 0], 1.0
+        jy[:, 0], jy[:, 1] = d_c[:, 1], 1.0
+    jx *= w_obs[:, 0, None]
+    jy *= w_obs[:, 1, None]
     B *= w_obs[:, :, None]
-    key = ("jc", k, L, eo, first, n_cols)
-
-    def indices() -> tuple[np.ndarray, np.ndarray]:
-        idx_t = np.int32 if max(2 * k * L, n_cols) < 2**31 - 1 else np.int64
-        ind = np.empty((k, 2, L), idx_t)
-        if eo:
-            ind[:, :, :6] = 6 * oi[:, None, None] + np.arange(6)
-        ind[:, :, e6:] = ne + first + np.arange(g)
-        return ind.ravel(), np.arange(0, 2 * k * L + 1, L, dtype=idx_t) if L else np.zeros(2 * k + 1, idx_t)
 
     def build() -> sp.csr_matrix:
-        return sp.csr_matrix((data.ravel(), *indices()), shape=(2 * k, n_cols))
+        """Jc as CSR: row 2o the x row (EO columns, then ``cx``), row 2o + 1 the y row."""
+        lx, ly = e6 + len(cx), e6 + len(cy)
+        idx_t = np.int32 if max(k * (lx + ly), n_cols) < 2**31 - 1 else np.int64
+        eo_cols = [6 * oi[:, None] + np.arange(6)] if eo else []
+        vals = ([A[:, 0]] if eo else []) + [jx] + ([A[:, 1]] if eo else []) + [jy]
+        cols = eo_cols + [np.broadcast_to(ne + first + cx, (k, len(cx)))]
+        cols += eo_cols + [np.broadcast_to(ne + first + cy, (k, len(cy)))]
+        indptr = np.concatenate([[0], np.cumsum(np.tile([lx, ly], k))]).astype(idx_t)
+        data = np.concatenate(vals, axis=1).ravel()
+        indices = np.concatenate(cols, axis=1).astype(idx_t).ravel()
+        return sp.csr_matrix((data, indices, indptr), shape=(2 * k, n_cols))
 
-    if L <= 24:  # index arrays kept between iterations, unless wide (Grün's 44 APs: built only when asked for)
-        if key not in cache:
-            cache[key] = indices()
-        Jc = sp.csr_matrix((data.ravel(), *cache[key]), shape=(2 * k, n_cols))
-    else:
-        Jc = build
-    A = data[:, :, :6] if eo else None
-    cb = [CameraBlock(np.arange(k), first, data[:, :, e6:])] if g else []
-    return r, Jc, A, cb, B
+    cb = [CameraBlock(np.arange(k), first, g, jx, cx, jy, cy)] if g else []
+    return r, build, A, cb, B
 
 
 def point_jacobian_cached(B: np.ndarray, obs_point: np.ndarray, n_points: int, cache: dict) -> sp.csr_matrix:
