@@ -441,6 +441,24 @@ def _covariance(ne: _Normal, lay: Layout, opt: AdjustOptions, sigma0: float) -> 
     return Qcc, point_cov
 
 
+def _checked_first_step(ne: _Normal, lay: Layout, opt: AdjustOptions):
+    """Rank check of the undamped reduced matrix; returns the undamped step (δc, δp) from its factor, or None."""
+    bs = getattr(ne, "parts", None)
+    if bs is None or not lay.n:
+        _rank_check_at(ne, lay, opt)
+        return None
+    Vinv = bs.vinv(0.0)
+    S, rhs = bs.reduced(0.0, Vinv)
+    checked = rank_check(S, lay.names, opt.rank_tol, opt.solver, upper=True, cache=bs.st)
+    if checked is None:
+        return None
+    f, s = checked  # f factors diag(s) S diag(s), unit diagonal
+    if f.min_pivot() < 1e-4:  # nearly dependent unknowns: the damped step of the loop, not the Gauss-Newton one
+        return None
+    dc = s * f.solve(s * rhs)
+    return dc, bs.back(dc, Vinv)
+
+
 def _solution_normal(ne: _Normal) -> np.ndarray:
     """Complete the normal equations at the solution (W of the block-structured form); returns V⁻¹."""
     if ne.W is None:  # block-structured normal equations: W once, at the solution
@@ -486,8 +504,9 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
     sigma_ref = float(np.median(block.obs_sigma))
     w = _weights(block, sigma_ref)
     ne = _normal(block, lay, w)
-    # The rank check runs on the undamped reduced matrix of the start values, and again at the end.
-    _rank_check_at(ne, lay, opt)
+    # The rank check runs on the undamped reduced matrix of the start values (and again for the
+    # covariance); the first trial step is the undamped one from its factorisation.
+    first = _checked_first_step(ne, lay, opt)
     n_obs = 2 * block.n_obs + int(np.count_nonzero(w[1])) + int(np.count_nonzero(w[2])) * (lay.eo_offset >= 0)
     n_unk = lay.n + int(lay.free_point.sum())
     red = n_obs - n_unk
@@ -500,7 +519,10 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         accepted = False
         while lam <= 1e12:
             try:
-                dc, dp, _, _, _ = _solve(ne, lam, opt.solver)
+                if first is not None:
+                    (dc, dp), first = first, None
+                else:
+                    dc, dp, _, _, _ = _solve(ne, lam, opt.solver)
             except RankDeficientError:
                 _rank_check_at(ne, lay, opt)  # names the unknowns when it can
                 raise

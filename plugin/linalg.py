@@ -160,6 +160,14 @@ class Factor:
             return self._f.solve_A(b)
         return self._lu.solve(b)
 
+    def min_pivot(self) -> float:
+        """The smallest pivot d_j of the factorisation (L D Lᵀ; for a unit-diagonal matrix its conditioning)."""
+        if self.method == "dense":
+            return float(np.min(np.diag(self._cho[0]) ** 2))
+        if self.method == "cholmod":
+            return float(np.min(self._f.D()))
+        return float(np.min(np.abs(self._lu.U.diagonal())))
+
     def cholesky_csc(self) -> tuple[sp.csc_matrix, np.ndarray] | None:
         """(L, perm) with a[perm][:, perm] = L Lᵀ, L lower CSC with sorted rows; None for the dense backend.
 
