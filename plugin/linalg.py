@@ -684,7 +684,7 @@ class BlockSchur:
     """
 
     def __init__(self, st: SchurStructure, A, B: np.ndarray, cams: list[CameraBlock], r: np.ndarray):
-        self.st, self.cams, self.A = st, cams, A
+        self.st, self.cams, self.A, self.B = st, cams, A, B
         self._we = None
         n, m, g = (st.n_img if st.eo else 0), st.n_pt, st.n_glob
         k = len(B)
@@ -946,3 +946,66 @@ class BlockSchur:
             off = ia < ib
             t[off] += _t(t[off])
             out[sg] += seg_outer(t.reshape(len(t), 1, 9), np.ones((len(t), 1, 1)), loc, len(sg)).reshape(-1, 3, 3)
+
+    def observation_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray:
+        """a_o Qxx a_oᵀ (k, 2, 2) per observation o (its weighted design rows a_o = [A_o | G_o | B_o]).
+
+        Qxx is the full inverse with the points: Q_pp from ``point_cofactors``, the cross blocks
+        Q_ip = −Σ_b Q[i, i_b] Y_bᵀ − Q_ig Y_g,pᵀ and Q_gp = −Σ_b Q_g,i_b Y_bᵀ − Q_gg Y_g,pᵀ over the
+        observations b of the point (Y = V⁻¹ W blocks), so only the Qcc blocks of image pairs that
+        share a point and the camera-wide rows are read. The redundancy numbers are 1 − diag.
+        """
+        st = self.st
+        n, g, k, m = (st.n_img if st.eo else 0), st.n_glob, len(self.B), st.n_pt
+        oi, op, B = st.obs_image, st.obs_point, self.B
+        Qpp = self.point_cofactors(Vinv, Q)
+        Yg = np.matmul(_t(self.Wg), Vinv) if g else None  # (m, g, 3)
+        Qg = Q.rows(np.arange(6 * n, 6 * n + g)) if g else None  # (g, 6n + g)
+        Qeg = np.ascontiguousarray(Qg[:, : 6 * n].T).reshape(n, 6, g) if g and n else None
+        Qgg = np.ascontiguousarray(Qg[:, 6 * n :]) if g else None
+        acc = np.zeros((k, 2, 3))  # A_o Σ_b Q[i_o, i_b] Y_bᵀ
+        Cg = None  # Q_gp (m, g, 3)
+        if n:
+            YT = self._yt(Vinv)  # (k, 3, 6)
+            A = self.A
+            if "pair_point_order" not in st.extra:
+                st.extra["pair_point_order"] = _groups(st.obs_point[st.pair_a], st.n_pt)
+            order, starts = st.extra["pair_point_order"]
+            for q, _, _ in _chunks(order, starts, _CHUNK // 4):
+                a, b = st.pair_a[q], st.pair_b[q]
+                ia, ib = oi[a], oi[b]
+                Qab = Q.image_blocks(ia, ib)
+                t = np.matmul(A[a], np.matmul(Qab, _t(YT[b])))  # (c, 2, 3) for o = a
+                off = ia < ib  # the pair (b, a) is not listed: its term for o = b
+                tb = np.matmul(A[b[off]], np.matmul(_t(Qab[off]), _t(YT[a[off]])))
+                for idx, val in ((a, t), (b[off], tb)):
+                    u, loc = np.unique(idx, return_inverse=True)
+                    acc[u] += seg_outer(np.ones((len(idx), 1, 1)), val.reshape(-1, 1, 6), loc, len(u)).reshape(-1, 2, 3)
+            if g:
+                Cg = np.zeros((m, g, 3))
+                for sl, _, _, up, ip in st.obs_chunks():
+                    Cg[up] -= seg_outer(Qeg[oi[sl]], _t(YT[sl]), ip, len(up))
+        if g:
+            Cg = (np.zeros((m, g, 3)) if Cg is None else Cg) - np.matmul(Qgg, Yg)
+        Qdiag = Q.image_blocks(np.arange(n), np.arange(n)) if n else None
+        h = np.empty((k, 2, 2))
+        for s0 in range(0, k, _CHUNK):
+            sl = slice(s0, min(k, s0 + _CHUNK))
+            Bs, ps = B[sl], op[sl]
+            t = np.matmul(Bs, np.matmul(Qpp[ps], _t(Bs)))  # B Q_pp Bᵀ
+            cross = np.zeros((len(Bs), 2, 3))  # A Q_ip + G Q_gp, then times Bᵀ
+            if n:
+                As, ims = self.A[sl], oi[sl]
+                t += np.matmul(As, np.matmul(Qdiag[ims], _t(As)))
+                cross -= acc[sl]
+            if g:
+                G = self._camera_rows(sl, k)  # (c, 2, g)
+                t += np.matmul(G, np.matmul(Qgg, _t(G)))
+                cross += np.matmul(G, Cg[ps])
+                if n:
+                    ag = np.matmul(As, np.matmul(Qeg[ims], _t(G)))  # A Q_ig Gᵀ
+                    t += ag + _t(ag)
+                    cross -= np.matmul(As, np.matmul(Qeg[ims], Yg[ps]))
+            c2 = np.matmul(cross, _t(Bs))
+            h[sl] = t + c2 + _t(c2)
+        return h

@@ -196,6 +196,15 @@ def residual_cofactors(res: AdjustmentResult, chunk: int = 4000) -> np.ndarray:
     ne = res.normal
     if ne is None or res.cofactors is None:
         raise OptionsError("residual cofactors need an adjustment run with covariance=True")
+    bs = getattr(ne, "parts", None)
+    if bs is not None:  # block-structured: from the Qcc blocks each observation touches
+        return np.eye(2) - bs.observation_cofactors(res.Vinv, res.cofactors)
+    return _residual_cofactors_generic(res, chunk)
+
+
+def _residual_cofactors_generic(res: AdjustmentResult, chunk: int = 4000) -> np.ndarray:
+    """``residual_cofactors`` from the full Qcc and sparse products (any block; O(n_obs · n) time)."""
+    ne = res.normal
     m = len(res.Vinv)
     vinv = sp.bsr_matrix((res.Vinv, np.arange(m), np.arange(m + 1)), shape=(3 * m, 3 * m)).tocsr()
     Jp = ne.Jp

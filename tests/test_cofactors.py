@@ -119,3 +119,26 @@ def test_covariance_as_a_separate_call_equals_the_one_in_adjust(pair):
     np.testing.assert_allclose(full.point_cov, dense.point_cov, rtol=1e-8, atol=1e-14)
     np.testing.assert_allclose(full.Qcc, dense.Qcc, rtol=1e-8, atol=1e-12 * np.abs(dense.Qcc).max())
     assert [r["sigma"] for r in ap_table(full)] == pytest.approx([r["sigma"] for r in ap_table(dense)], rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "aps,interior,control",
+    [("none", False, "perimeter"), ("ebner12", True, "perimeter"), ("grun44", False, "dense")],
+)
+def test_block_residual_cofactors_equal_the_generic_ones(aps, interior, control):
+    """Q_vv from the Qcc blocks each observation touches equals I − A Qxx Aᵀ from the full Qcc."""
+    from orthoap.statistics import _residual_cofactors_generic, residual_cofactors
+
+    spec = SimulationSpec(strips=3, photos=6, grid="dense", points_per_image=40, side_overlap=0.3, control=control)
+    blk = with_ap_set(simulate_block(spec).block, aps)
+    if control == "dense":  # weighted control as well as fixed
+        cs = blk.control_sigma.copy()
+        cs[1::2][cs[1::2] == 0] = 0.05
+        blk = blk.replace(control_sigma=cs)
+    res = adjust(blk, AdjustOptions(refine_interior=interior, cofactors="selected"))
+    assert res.normal.parts is not None
+    fast = residual_cofactors(res)
+    ref = _residual_cofactors_generic(res)
+    np.testing.assert_allclose(fast, ref, rtol=1e-8, atol=1e-10)
+    r = np.diagonal(fast, axis1=1, axis2=2)
+    assert np.all((r > -1e-12) & (r < 1 + 1e-12))
