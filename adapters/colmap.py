@@ -46,8 +46,11 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
+import struct
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2  # noqa: F401  (import before pycolmap: see shared/notes/pycolmap-4.2.md)
@@ -63,6 +66,7 @@ __all__ = [
     "DISTORTION_MODES",
     "DEFAULT_DISTORTION",
     "is_colmap_model",
+    "check_model",
     "read_reconstruction",
     "read_colmap",
     "block_from_reconstruction",
@@ -97,8 +101,643 @@ def is_colmap_model(folder) -> bool:
     return p.is_dir() and all(((p / f"{n}.bin").is_file() or (p / f"{n}.txt").is_file()) for n in _FILES)
 
 
+# ---------------------------------------------------------------- model validation
+#
+# pycolmap trusts the files it reads: a truncated images.bin makes it loop for
+# ever (the name reader never sees its NUL), a truncated cameras.bin is read as
+# zeros, and its messages name a C++ source line, not the input. So every model
+# is checked here first, in Python, for structure (exact record sizes, counts
+# bounded by the file size), values (finite, unit quaternions, positive sizes
+# and focal lengths) and references (rig → camera, frame → rig, image → camera
+# and frame, track ↔ image observation). Each error names the file and the
+# line (text) or the object id / byte offset (binary).
+
+_INVALID_P3D = (1 << 64) - 1
+_INVALID_ID = (1 << 32) - 1  # camera, image, rig, frame, sensor ids and point2D indices
+_SENSOR_TYPES = {"CAMERA": 0, "IMU": 1}
+_SENSOR_NAMES = {v: k for k, v in _SENSOR_TYPES.items()}
+_QUAT_TOL = 1e-3
+_BLANKS = re.compile(r"[ \t\r\v\f]+")  # what C++ stream extraction (C locale) skips
+_NUM_CHARS = re.compile(r"[0-9eE+\-. \t\r\v\f]*")
+
+
+def _camera_models() -> dict:
+    """name → (model id, number of parameters, focal-length indices); from pycolmap itself."""
+    global _MODELS
+    if _MODELS is None:
+        out = {}
+        for name, mid in pycolmap.CameraModelId.__members__.items():
+            if int(mid) < 0:
+                continue
+            cam = pycolmap.Camera.create_from_model_name(1, name, 1.0, 1, 1)
+            out[name] = (int(mid), len(cam.params), list(cam.focal_length_idxs()))
+        _MODELS = out
+    return _MODELS
+
+
+_MODELS: dict | None = None
+
+
+@dataclass
+class _Parsed:
+    """What the checks need from one model, whatever its format."""
+
+    files: dict  # kind -> file name shown in messages
+    cameras: dict = field(default_factory=dict)  # id -> (line, model)
+    rigs: dict | None = None  # id -> (line, {(type, id)})
+    frames: dict | None = None  # id -> (line, rig_id, [(type, sensor_id, data_id)])
+    images: dict = field(default_factory=dict)  # id -> (line, camera_id, name, point3D ids (n,) uint64)
+    p_ids: np.ndarray = None  # (n,) uint64 point3D ids in file order
+    p_lines: list | None = None  # text: line of each point
+    p_len: np.ndarray = None  # (n,) track lengths
+    p_track: np.ndarray = None  # (sum of lengths, 2) int64 (image_id, point2D_idx), point by point
+
+
+def _err(msg: str, path: str, line: int | None = None) -> AdapterError:
+    return AdapterError(msg, path, line)
+
+
+def _check_pose(q, t, path: str, line: int | None, what: str) -> None:
+    v = np.asarray(list(q) + list(t), float)
+    if not np.all(np.isfinite(v)):
+        raise _err(f"{what}: NaN or inf in the pose", path, line)
+    s = float(np.max(np.abs(v[:4])))
+    norm = s * float(np.sqrt(np.sum((v[:4] / s) ** 2))) if s > 0 else 0.0  # scaled: no overflow
+    if abs(norm - 1.0) > _QUAT_TOL:
+        raise _err(f"{what}: the rotation quaternion has norm {norm:.6g}, not 1", path, line)
+
+
+def _check_camera(cid: int, model, width: int, height: int, params, path: str, line: int | None) -> None:
+    models = _camera_models()
+    what = f"camera {cid}"
+    if model not in models:
+        raise _err(f"{what}: unknown camera model {model!r}; known: {', '.join(models)}", path, line)
+    _, n_par, focal = models[model]
+    if len(params) != n_par:
+        raise _err(f"{what}: model {model} has {n_par} parameters, got {len(params)}", path, line)
+    if not (1 <= width < 2**31 and 1 <= height < 2**31):
+        raise _err(f"{what}: width and height must be positive pixel counts, got {width} × {height}", path, line)
+    p = np.asarray(params, float)
+    if not np.all(np.isfinite(p)):
+        raise _err(f"{what}: NaN or inf in the parameters", path, line)
+    if not focal:
+        raise _err(f"{what}: model {model} has no focal length; orthoap needs a perspective camera", path, line)
+    if not np.all(p[focal] > 0):
+        raise _err(f"{what}: the focal length must be positive, got {p[focal].tolist()}", path, line)
+
+
+# ---- binary
+
+
+class _Bin:
+    """A cursor over a binary model file; every read is bounds-checked."""
+
+    def __init__(self, path: Path):
+        self.path = str(path)
+        try:
+            self.data = path.read_bytes()
+        except OSError as exc:
+            raise _err(f"cannot be read ({exc.strerror})", self.path) from exc
+        self.off = 0
+        self.ctx = "the header"
+
+    def need(self, n: int) -> None:
+        if n < 0 or self.off + n > len(self.data):
+            raise _err(
+                f"ends inside {self.ctx} (byte {self.off} of {len(self.data)}); the file is truncated or corrupt",
+                self.path,
+            )
+
+    def unpack(self, fmt: str):
+        s = struct.Struct("<" + fmt)
+        self.need(s.size)
+        out = s.unpack_from(self.data, self.off)
+        self.off += s.size
+        return out
+
+    def count(self, what: str, min_size: int) -> int:
+        (n,) = self.unpack("Q")
+        left = len(self.data) - self.off
+        if n * min_size > left:
+            raise _err(
+                f"claims {n} {what} at byte {self.off - 8}, but only {left} bytes follow; the file is truncated or "
+                "corrupt",
+                self.path,
+            )
+        return n
+
+    def cstring(self) -> bytes:
+        end = self.data.find(b"\0", self.off)
+        if end < 0:
+            self.off = len(self.data)
+            self.need(1)
+        out = self.data[self.off : end]
+        self.off = end + 1
+        return out
+
+    def done(self) -> None:
+        if self.off != len(self.data):
+            raise _err(
+                f"{len(self.data) - self.off} bytes follow the last record (byte {self.off}); the file is corrupt",
+                self.path,
+            )
+
+
+def _valid_id(v: int, what: str, path: str) -> None:
+    if v == _INVALID_ID:
+        raise _err(f"{what} {v}: the id is COLMAP's 'invalid' marker; the file is corrupt", path)
+
+
+def _sensor_type(t: int, path: str, what: str, line=None) -> int:
+    if t not in _SENSOR_NAMES:
+        raise _err(f"{what}: unknown sensor type {t}", path, line)
+    return t
+
+
+def _parse_binary(folder: Path, with_rigs: bool) -> _Parsed:
+    names = {k: f"{k}.bin" for k in ("cameras", "images", "points3D", "rigs", "frames")}
+    m = _Parsed(files=names)
+    by_id = {v: k for k, (v, _, _) in _camera_models().items()}
+    f = _Bin(folder / "cameras.bin")
+    for k in range(f.count("cameras", 24)):
+        f.ctx = f"camera record {k + 1}"
+        cid, mid, w, h = f.unpack("IiQQ")
+        _valid_id(cid, "camera", f.path)
+        if mid not in by_id:
+            raise _err(f"camera {cid}: unknown camera model id {mid} (byte {f.off - 20})", f.path)
+        n_par = _camera_models()[by_id[mid]][1]
+        params = f.unpack(f"{n_par}d")
+        if cid in m.cameras:
+            raise _err(f"camera {cid} is listed twice", f.path)
+        _check_camera(cid, by_id[mid], w, h, params, f.path, None)
+        m.cameras[cid] = (None, by_id[mid])
+    f.done()
+    if with_rigs:
+        m.rigs, m.frames = {}, {}
+        f = _Bin(folder / "rigs.bin")
+        for k in range(f.count("rigs", 8)):
+            f.ctx = f"rig record {k + 1}"
+            rid, n_sens = f.unpack("II")
+            _valid_id(rid, "rig", f.path)
+            if rid in m.rigs:
+                raise _err(f"rig {rid} is listed twice", f.path)
+            sensors = []
+            for j in range(n_sens):
+                t, sid = f.unpack("iI")
+                _valid_id(sid, f"rig {rid}: sensor", f.path)
+                sensors.append((_sensor_type(t, f.path, f"rig {rid}"), sid))
+                if j > 0:
+                    (has_pose,) = f.unpack("B")
+                    if has_pose not in (0, 1):
+                        raise _err(f"rig {rid}: sensor pose flag must be 0 or 1, got {has_pose}", f.path)
+                    if has_pose:
+                        v = f.unpack("7d")
+                        _check_pose(v[:4], v[4:], f.path, None, f"rig {rid}, sensor {sid}")
+            m.rigs[rid] = (None, sensors)
+        f.done()
+        f = _Bin(folder / "frames.bin")
+        for k in range(f.count("frames", 68)):
+            f.ctx = f"frame record {k + 1}"
+            fid, rid, *pose = f.unpack("II7d")
+            _valid_id(fid, "frame", f.path)
+            (n_data,) = f.unpack("I")
+            f.need(16 * n_data)
+            data = []
+            for _ in range(n_data):
+                t, sid, did = f.unpack("iIQ")
+                _valid_id(sid, f"frame {fid}: sensor", f.path)
+                data.append((_sensor_type(t, f.path, f"frame {fid}"), sid, did))
+            if fid in m.frames:
+                raise _err(f"frame {fid} is listed twice", f.path)
+            _check_pose(pose[:4], pose[4:], f.path, None, f"frame {fid}")
+            m.frames[fid] = (None, rid, data)
+        f.done()
+    f = _Bin(folder / "images.bin")
+    dt = np.dtype([("x", "<f8"), ("y", "<f8"), ("id", "<u8")])
+    for k in range(f.count("images", 73)):
+        f.ctx = f"image record {k + 1}"
+        iid, *pose = f.unpack("I7d")
+        (cid,) = f.unpack("I")
+        _valid_id(iid, "image", f.path)
+        raw = f.cstring()
+        n = f.count(f"points2D of image {iid}", 24)
+        pts = np.frombuffer(f.data, dtype=dt, count=n, offset=f.off)
+        f.off += 24 * n
+        try:
+            name = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise _err(f"image {iid}: the name is not UTF-8 ({raw[:40]!r})", f.path) from None
+        _check_image(m, iid, cid, name, pose, pts["x"], pts["y"], f.path, None)
+        m.images[iid] = (None, cid, name, pts["id"].astype(np.uint64))
+    f.done()
+    f = _Bin(folder / "points3D.bin")
+    head = struct.Struct("<Q3d3BdQ")
+    n_pts = f.count("points", head.size)
+    data, off, size = f.data, f.off, len(f.data)
+    heads, starts = [], []
+    for k in range(n_pts):
+        if off + head.size > size:
+            f.off, f.ctx = off, f"point record {k + 1}"
+            f.need(head.size)
+        h = head.unpack_from(data, off)
+        off += head.size
+        if h[8] > (size - off) // 8:
+            raise _err(
+                f"point3D {h[0]}: claims a track of {h[8]} at byte {off - 8}, but only {size - off} bytes follow; "
+                "the file is truncated or corrupt",
+                f.path,
+            )
+        heads.append(h)
+        starts.append(off)
+        off += 8 * h[8]
+    f.off = off
+    f.done()
+    hd = np.array([h[:4] for h in heads], float).reshape(-1, 4)
+    lengths = np.array([h[8] for h in heads], np.int64)
+    ids = np.array([h[0] for h in heads], np.uint64)
+    bad = np.flatnonzero(~np.isfinite(hd[:, 1:]).all(axis=1))
+    if bad.size:
+        raise _err(f"point3D {ids[bad[0]]}: NaN or inf in the coordinates", f.path)
+    # track elements (image_id u32, point2D_idx u32) gathered from their byte offsets
+    first = np.repeat(np.array(starts, np.int64) - 8 * np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
+    at = first + 8 * np.arange(int(lengths.sum()), dtype=np.int64)
+    raw = np.frombuffer(data, np.uint8)
+    tr = raw[at[:, None] + np.arange(8)].copy().view("<u4").reshape(-1, 2).astype(np.int64)
+    m.p_ids, m.p_lines, m.p_len, m.p_track = ids, None, lengths, tr
+    return m
+
+
+def _check_image(m: _Parsed, iid, cid, name, pose, x, y, path, line) -> None:
+    what = f"image {iid}"
+    if iid in m.images:
+        raise _err(f"{what} is listed twice", path, line)
+    if cid not in m.cameras:
+        raise _err(f"{what}: camera {cid} is not in {m.files['cameras']}", path, line)
+    if not name:
+        raise _err(f"{what} has no name", path, line)
+    _check_pose(pose[:4], pose[4:], path, line, what)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        k = int(np.flatnonzero(~(np.isfinite(x) & np.isfinite(y)))[0])
+        raise _err(f"{what}: NaN or inf in point2D {k}", path, line)
+
+
+# ---- text
+
+
+def _text_rows(path: Path):
+    """(line number, tokens) of the data lines (C++-stream tokenising: ASCII blanks only)."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise _err(f"cannot be read ({exc.strerror})", str(path)) from exc
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise _err(f"not a UTF-8 text file ({exc.reason})", str(path), raw[: exc.start].count(b"\n") + 1) from None
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    return lines
+
+
+def _tokens(line: str) -> list[str]:
+    s = line.strip(" \t\r\v\f")
+    return _BLANKS.split(s) if s else []
+
+
+def _int(tok: str, path, line, what, lo=0, hi=_INVALID_ID - 1) -> int:
+    if not (tok.isascii() and re.fullmatch(r"[+-]?\d+", tok)):
+        raise _err(f"{what}: expected an integer, got {tok!r}", path, line)
+    v = int(tok)
+    if not lo <= v <= hi:
+        raise _err(f"{what}: {v} is out of range {lo}..{hi}", path, line)
+    return v
+
+
+def _float(tok: str, path, line, what) -> float:
+    try:
+        if not tok.isascii() or "_" in tok:
+            raise ValueError
+        return float(tok)
+    except ValueError:
+        raise _err(f"{what}: expected a number, got {tok!r}", path, line) from None
+
+
+def _data_rows(path: Path):
+    for n, line in enumerate(_text_rows(path), start=1):
+        tok = _tokens(line)
+        if tok and not tok[0].startswith("#"):
+            yield n, tok
+
+
+def _parse_text(folder: Path, with_rigs: bool) -> _Parsed:
+    names = {k: f"{k}.txt" for k in ("cameras", "images", "points3D", "rigs", "frames")}
+    m = _Parsed(files=names)
+    p = str(folder / "cameras.txt")
+    for n, tok in _data_rows(folder / "cameras.txt"):
+        if len(tok) < 4:
+            raise _err(f"expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]', got {len(tok)} fields", p, n)
+        cid = _int(tok[0], p, n, "CAMERA_ID")
+        w = _int(tok[2], p, n, f"camera {cid}: WIDTH", 0, 2**63 - 1)
+        h = _int(tok[3], p, n, f"camera {cid}: HEIGHT", 0, 2**63 - 1)
+        params = [_float(t, p, n, f"camera {cid}: parameter") for t in tok[4:]]
+        if cid in m.cameras:
+            raise _err(f"camera {cid} is listed twice (first on line {m.cameras[cid][0]})", p, n)
+        _check_camera(cid, tok[1], w, h, params, p, n)
+        m.cameras[cid] = (n, tok[1])
+    if with_rigs:
+        m.rigs, m.frames = {}, {}
+        p = str(folder / "rigs.txt")
+        for n, tok in _data_rows(folder / "rigs.txt"):
+            rid = _int(tok[0], p, n, "RIG_ID")
+            n_sens = _int(tok[1], p, n, f"rig {rid}: NUM_SENSORS") if len(tok) > 1 else 0
+            fields = _err(
+                f"rig {rid}: expected 'RIG_ID NUM_SENSORS REF_SENSOR_TYPE REF_SENSOR_ID SENSORS[]' with {n_sens} "
+                f"sensors, got {len(tok)} fields",
+                p,
+                n,
+            )
+            k, sensors = 2, []
+            for j in range(n_sens):
+                if k + 2 + (j > 0) > len(tok):
+                    raise fields
+                t = _SENSOR_TYPES.get(tok[k])
+                if t is None:
+                    raise _err(f"rig {rid}: unknown sensor type {tok[k]!r} (CAMERA or IMU)", p, n)
+                sid = _int(tok[k + 1], p, n, f"rig {rid}: sensor id")
+                sensors.append((t, sid))
+                k += 2
+                if j == 0:
+                    continue
+                flag = tok[k]
+                k += 1
+                if flag not in ("0", "1"):
+                    raise _err(f"rig {rid}: sensor pose flag must be 0 or 1, got {flag!r}", p, n)
+                if flag == "1":
+                    if k + 7 > len(tok):
+                        raise fields
+                    v = [_float(x, p, n, f"rig {rid}: sensor pose") for x in tok[k : k + 7]]
+                    _check_pose(v[:4], v[4:], p, n, f"rig {rid}, sensor {sid}")
+                    k += 7
+            if len(tok) < 2 or k != len(tok):
+                raise fields
+            if rid in m.rigs:
+                raise _err(f"rig {rid} is listed twice (first on line {m.rigs[rid][0]})", p, n)
+            m.rigs[rid] = (n, sensors)
+        p = str(folder / "frames.txt")
+        for n, tok in _data_rows(folder / "frames.txt"):
+            if len(tok) < 10:
+                raise _err(
+                    f"expected 'FRAME_ID RIG_ID QW QX QY QZ TX TY TZ NUM_DATA_IDS DATA_IDS[]', got {len(tok)} fields",
+                    p,
+                    n,
+                )
+            fid = _int(tok[0], p, n, "FRAME_ID")
+            rid = _int(tok[1], p, n, f"frame {fid}: RIG_ID")
+            pose = [_float(x, p, n, f"frame {fid}: pose") for x in tok[2:9]]
+            n_data = _int(tok[9], p, n, f"frame {fid}: NUM_DATA_IDS")
+            if len(tok) != 10 + 3 * n_data:
+                raise _err(f"frame {fid}: {n_data} data ids need {10 + 3 * n_data} fields, got {len(tok)}", p, n)
+            data = []
+            for j in range(n_data):
+                t = _SENSOR_TYPES.get(tok[10 + 3 * j])
+                if t is None:
+                    raise _err(f"frame {fid}: unknown sensor type {tok[10 + 3 * j]!r} (CAMERA or IMU)", p, n)
+                sid = _int(tok[11 + 3 * j], p, n, f"frame {fid}: sensor id")
+                did = _int(tok[12 + 3 * j], p, n, f"frame {fid}: data id", 0, 2**64 - 1)
+                data.append((t, sid, did))
+            if fid in m.frames:
+                raise _err(f"frame {fid} is listed twice (first on line {m.frames[fid][0]})", p, n)
+            _check_pose(pose[:4], pose[4:], p, n, f"frame {fid}")
+            m.frames[fid] = (n, rid, data)
+    p = str(folder / "images.txt")
+    lines = _text_rows(folder / "images.txt")
+    i = 0
+    while i < len(lines):
+        n, tok = i + 1, _tokens(lines[i])
+        i += 1
+        if not tok or tok[0].startswith("#"):
+            continue
+        if len(tok) != 10:
+            raise _err(f"expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', got {len(tok)} fields", p, n)
+        iid = _int(tok[0], p, n, "IMAGE_ID")
+        pose = [_float(x, p, n, f"image {iid}: pose") for x in tok[1:8]]
+        cid = _int(tok[8], p, n, f"image {iid}: CAMERA_ID")
+        if i >= len(lines):
+            raise _err(f"image {iid}: the POINTS2D line (X Y POINT3D_ID ...) that must follow is missing", p, n)
+        n2, line2 = i + 1, lines[i]
+        i += 1
+        x, y, ids = _points2d(line2, p, n2, iid)
+        _check_image(m, iid, cid, tok[9], pose, x, y, p, n)
+        m.images[iid] = (n, cid, tok[9], ids)
+    p = str(folder / "points3D.txt")
+    seen = {}
+    ids, lines, tracks = [], [], []
+    for n, tok in _data_rows(folder / "points3D.txt"):
+        if len(tok) < 8 or len(tok) % 2:
+            raise _err(
+                f"expected 'POINT3D_ID X Y Z R G B ERROR TRACK[] (IMAGE_ID POINT2D_IDX pairs)', got {len(tok)} fields",
+                p,
+                n,
+            )
+        pid = _int(tok[0], p, n, "POINT3D_ID", 0, 2**63 - 1)
+        xyz = [_float(t, p, n, f"point3D {pid}: X Y Z") for t in tok[1:4]]
+        if not np.all(np.isfinite(xyz)):
+            raise _err(f"point3D {pid}: NaN or inf in the coordinates", p, n)
+        for t in tok[4:7]:
+            _int(t, p, n, f"point3D {pid}: colour", 0, 255)
+        if not np.isfinite(_float(tok[7], p, n, f"point3D {pid}: ERROR")):
+            raise _err(f"point3D {pid}: ERROR must be a finite number (COLMAP writes -1 when unknown)", p, n)
+        track = [_int(t, p, n, f"point3D {pid}: track") for t in tok[8:]]
+        if pid in seen:
+            raise _err(f"point3D {pid} is listed twice (first on line {seen[pid]})", p, n)
+        seen[pid] = n
+        ids.append(pid)
+        lines.append(n)
+        tracks.append(track)
+    m.p_ids, m.p_lines = np.array(ids, np.uint64), lines
+    m.p_len = np.array([len(t) // 2 for t in tracks], np.int64)
+    m.p_track = np.array([v for t in tracks for v in t], np.int64).reshape(-1, 2)
+    return m
+
+
+def _points2d(line: str, path, n, iid):
+    tok = _tokens(line)
+    if len(tok) % 3:
+        raise _err(f"image {iid}: POINTS2D must be (X Y POINT3D_ID) triples, got {len(tok)} fields", path, n)
+    try:
+        if not _NUM_CHARS.fullmatch(line):
+            raise ValueError
+        xy = np.array(tok[0::3] + tok[1::3], dtype=float).reshape(2, -1)
+        ids = np.array(tok[2::3], dtype=np.int64)
+    except (ValueError, OverflowError):  # find the bad field
+        what = f"image {iid}: point2D"
+        xy = np.array(
+            [[_float(t, path, n, f"{what} {k}") for k, t in enumerate(tok[c::3])] for c in (0, 1)], float
+        ).reshape(2, -1)
+        ids = np.array(
+            [_int(t, path, n, f"{what} {k}: POINT3D_ID", -1, 2**63 - 1) for k, t in enumerate(tok[2::3])], np.int64
+        )
+    if np.any(ids < -1):
+        k = int(np.flatnonzero(ids < -1)[0])
+        raise _err(f"image {iid}: POINT3D_ID of point2D {k} must be -1 or a point id, got {ids[k]}", path, n)
+    out = ids.astype(np.uint64)
+    out[ids == -1] = np.uint64(_INVALID_P3D)
+    return xy[0], xy[1], out
+
+
+# ---- references
+
+
+def _check_references(m: _Parsed, folder: Path) -> None:
+    f = {k: str(folder / v) for k, v in m.files.items()}
+    legacy = m.rigs is None or (not m.rigs and not m.frames)
+    image_frame = {}
+    if not legacy:
+        for rid, (n, sensors) in m.rigs.items():
+            if len(set(sensors)) != len(sensors):
+                raise _err(f"rig {rid}: a sensor is listed twice", f["rigs"], n)
+            for t, sid in sensors:
+                if t == 0 and sid not in m.cameras:
+                    raise _err(f"rig {rid}: camera {sid} is not in {m.files['cameras']}", f["rigs"], n)
+        for fid, (n, rid, data) in m.frames.items():
+            if rid not in m.rigs:
+                raise _err(f"frame {fid}: rig {rid} is not in {m.files['rigs']}", f["frames"], n)
+            sensors = set(m.rigs[rid][1])
+            for t, sid, did in data:
+                if (t, sid) not in sensors:
+                    raise _err(f"frame {fid}: sensor {_SENSOR_NAMES[t]} {sid} is not in rig {rid}", f["frames"], n)
+                if t != 0:
+                    continue
+                if did not in m.images:
+                    raise _err(f"frame {fid}: image {did} is not in {m.files['images']}", f["frames"], n)
+                if did in image_frame:
+                    raise _err(f"frame {fid}: image {did} is in frame {image_frame[did][0]} too", f["frames"], n)
+                image_frame[did] = (fid, sid)
+    names = {}
+    for iid, (n, cid, name, _) in m.images.items():
+        if name in names:
+            raise _err(f"image {iid}: the name {name!r} is taken by image {names[name]}", f["images"], n)
+        names[name] = iid
+        if legacy:
+            continue
+        if iid not in image_frame:
+            raise _err(f"image {iid} is in no frame of {m.files['frames']}", f["images"], n)
+        if image_frame[iid][1] != cid:
+            raise _err(
+                f"image {iid}: camera {cid}, but frame {image_frame[iid][0]} has it from camera {image_frame[iid][1]}",
+                f["images"],
+                n,
+            )
+    # tracks ↔ observations
+    img_ids = np.array(sorted(m.images), np.int64)
+    sizes = np.array([len(m.images[i][3]) for i in img_ids], np.int64)
+    start = np.concatenate([[0], np.cumsum(sizes)])
+    obs = np.concatenate([m.images[i][3] for i in img_ids]) if len(img_ids) else np.zeros(0, np.uint64)
+    pids, tr = m.p_ids, m.p_track
+
+    def line(k):
+        return None if m.p_lines is None else m.p_lines[k]
+
+    if np.any(pids == np.uint64(_INVALID_P3D)):
+        k = int(np.flatnonzero(pids == np.uint64(_INVALID_P3D))[0])
+        raise _err(f"point3D {_INVALID_P3D}: the id is COLMAP's 'no point' marker", f["points3D"], line(k))
+    srt = np.sort(pids)
+    dup = np.flatnonzero(srt[1:] == srt[:-1])
+    if dup.size:
+        raise _err(f"point3D {int(srt[dup[0]])} is listed twice", f["points3D"])
+    owner = np.repeat(np.arange(len(pids)), m.p_len)
+    j = np.minimum(np.searchsorted(img_ids, tr[:, 0]), max(len(img_ids) - 1, 0))
+    j_ok = img_ids[j] == tr[:, 0] if len(img_ids) else np.zeros(len(tr), bool)
+    if not np.all(j_ok):
+        r = int(np.flatnonzero(~j_ok)[0])
+        raise _err(
+            f"point3D {int(pids[owner[r]])}: image {tr[r, 0]} of its track is not in {m.files['images']}",
+            f["points3D"],
+            line(owner[r]),
+        )
+    in_range = tr[:, 1] < sizes[j] if len(tr) else np.zeros(0, bool)
+    if not np.all(in_range):
+        r = int(np.flatnonzero(~in_range)[0])
+        raise _err(
+            f"point3D {int(pids[owner[r]])}: image {tr[r, 0]} has {sizes[j[r]]} points2D, the track names "
+            f"point2D {tr[r, 1]}",
+            f["points3D"],
+            line(owner[r]),
+        )
+    flat = start[j] + tr[:, 1]
+    same = obs[flat] == pids[owner] if len(tr) else np.zeros(0, bool)
+    if not np.all(same):
+        r = int(np.flatnonzero(~same)[0])
+        seen = int(obs[flat[r]])
+        seen = "no point" if seen == _INVALID_P3D else f"point3D {seen}"
+        raise _err(
+            f"point3D {int(pids[owner[r]])}: its track has image {tr[r, 0]}, point2D {tr[r, 1]}, but that "
+            f"observation belongs to {seen} in {m.files['images']}",
+            f["points3D"],
+            line(owner[r]),
+        )
+    srt = np.sort(flat)
+    dup = np.flatnonzero(srt[1:] == srt[:-1])
+    if dup.size:
+        r = int(np.flatnonzero(flat == srt[dup[0]])[0])
+        raise _err(
+            f"point3D {int(pids[owner[r]])}: image {tr[r, 0]}, point2D {tr[r, 1]} is in its track twice",
+            f["points3D"],
+            line(owner[r]),
+        )
+    has = obs != np.uint64(_INVALID_P3D)
+    if int(has.sum()) != len(flat):  # observations that no track lists
+        listed = np.zeros(len(obs), bool)
+        listed[flat] = True
+        r = int(np.flatnonzero(has & ~listed)[0])
+        k = int(np.searchsorted(start, r, side="right") - 1)
+        iid = int(img_ids[k])
+        pid = int(obs[r])
+        why = "is not in" if not np.any(pids == np.uint64(pid)) else "does not list this observation in its track in"
+        raise _err(
+            f"image {iid}: point2D {r - start[k]} observes point3D {pid}, which {why} {m.files['points3D']}",
+            f["images"],
+            m.images[iid][0],
+        )
+
+
+def check_model(folder) -> str:
+    """Check a COLMAP model folder before pycolmap reads it; returns its format, "bin" or "txt".
+
+    Raises ``AdapterError`` naming the file and the line (text) or the object
+    id / byte (binary) of the first problem found. pycolmap's own choice of
+    format is followed: binary when cameras, images and points3D .bin all
+    exist, else text; rigs and frames are optional but go together.
+    """
+    p = Path(folder)
+    for ext in ("bin", "txt"):
+        if all((p / f"{n}.{ext}").is_file() for n in _FILES):
+            break
+    else:
+        have = sorted(q.name for q in p.iterdir() if q.suffix in (".bin", ".txt")) if p.is_dir() else []
+        raise AdapterError(
+            f"holds {', '.join(have) or 'no model files'}: cameras, images and points3D must all be .bin or all "
+            ".txt; point to the sparse/N folder",
+            str(p),
+        )
+    rig, frame = (p / f"rigs.{ext}").is_file(), (p / f"frames.{ext}").is_file()
+    if rig != frame:
+        have, miss = ("rigs", "frames") if rig else ("frames", "rigs")
+        raise AdapterError(f"holds {have}.{ext} but not {miss}.{ext}; COLMAP writes both, or neither", str(p))
+    m = _parse_binary(p, rig) if ext == "bin" else _parse_text(p, rig)
+    _check_references(m, p)
+    return ext
+
+
 def read_reconstruction(folder) -> pycolmap.Reconstruction:
-    """Read a COLMAP model folder (binary preferred, else text) with a typed error."""
+    """Read a COLMAP model folder (binary preferred, else text) with a typed error.
+
+    The files are checked in Python first (``check_model``): pycolmap would
+    hang on some truncated binaries, read others as zeros, and name only its
+    own source line. Every ``AdapterError`` names the file and the line, or
+    the object id / byte offset.
+    """
     p = Path(folder)
     if not p.is_dir():
         raise AdapterError("is not a folder; give the COLMAP model folder (with cameras.bin, images.bin, ...)", str(p))
@@ -108,6 +747,7 @@ def read_reconstruction(folder) -> pycolmap.Reconstruction:
             f"is not a COLMAP model: {', '.join(missing)} (.bin or .txt) missing; point to the sparse/N folder",
             str(p),
         )
+    check_model(p)
     try:
         rec = pycolmap.Reconstruction(str(p))
     except Exception as exc:  # pycolmap raises plain RuntimeError / ValueError
@@ -222,7 +862,18 @@ def block_from_reconstruction(
         keypoints.append(uv)
         has = np.flatnonzero(p3 != np.uint64(pycolmap.INVALID_POINT3D_ID))
         cam = rec.cameras[im.camera_id]
-        xy_parts.append(frame_from_pixels(cam, uv[has], distortion))
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # checked just below
+            xy = frame_from_pixels(cam, uv[has], distortion)
+        bad = np.flatnonzero(~np.isfinite(xy).all(axis=1))
+        if bad.size:
+            k = int(has[bad[0]])
+            raise AdapterError(
+                f"image {img_ids[j]} ({im.name}): point2D {k} at ({uv[k, 0]:.6g}, {uv[k, 1]:.6g}) px cannot be "
+                f"mapped through camera {im.camera_id} ({cam.model.name}, parameters "
+                f"{', '.join(f'{v:.6g}' for v in cam.params)}); the camera model is corrupt or unusable",
+                source or None,
+            )
+        xy_parts.append(xy)
         oi.append(np.full(has.size, j, np.int64))
         op.append(p3[has].astype(np.int64))
         o2.append(has.astype(np.int64))

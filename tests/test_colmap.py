@@ -8,6 +8,7 @@ returns the paths and the truth.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -345,3 +346,112 @@ def test_undistorted_images(tmp_path):
     assert out.shape == img.shape and out[v0, u0].max() > 100
     with pytest.raises(OptionsError):
         undistort_images(b, src, src)
+
+
+# ---------------------------------------------------------------- damaged models (checked before pycolmap)
+
+
+def _copy_model(src: Path, dst: Path) -> Path:
+    dst.mkdir(parents=True, exist_ok=True)
+    for p in src.iterdir():
+        (dst / p.name).write_bytes(p.read_bytes())
+    return dst
+
+
+@pytest.fixture(scope="module")
+def small_model(tmp_path_factory):
+    s = synth_project(tmp_path_factory.mktemp("small"), strips=2, photos=4, points_per_image=30)
+    txt = write_reconstruction(s.rec, tmp_path_factory.mktemp("small_txt") / "txt", text=True)
+    return s.model, txt
+
+
+def test_check_model_accepts_what_pycolmap_writes(small_model):
+    from orthoap.adapters.colmap import check_model
+
+    assert check_model(small_model[0]) == "bin" and check_model(small_model[1]) == "txt"
+    assert check_model(COPR / "sparse") == "bin"
+
+
+@pytest.mark.parametrize(
+    "name, cut, match",
+    [
+        ("cameras.bin", 40, r"cameras.bin: ends inside camera record 1 \(byte 32 of 40\)"),  # pycolmap: zeros
+        ("images.bin", -30, r"images.bin: claims \d+ points2D of image 8 at byte \d+, but only \d+ bytes follow"),
+        ("images.bin", b"IMG_0007", r"images.bin: ends inside image record 8"),  # in the name: pycolmap hangs
+        ("images.bin", 70, r"images.bin: claims 8 images at byte 0, but only 62 bytes follow"),
+        ("points3D.bin", -4, r"points3D.bin: point3D \d+: claims a track of \d+ at byte \d+"),
+        ("frames.bin", 20, r"frames.bin: claims \d+ frames at byte 0"),
+    ],
+)
+def test_truncated_binary_is_refused(small_model, tmp_path, name, cut, match):
+    m = _copy_model(small_model[0], tmp_path / "m")
+    data = (m / name).read_bytes()
+    if isinstance(cut, bytes):
+        cut = data.rindex(cut) + len(cut)
+    (m / name).write_bytes(data[:cut])
+    with pytest.raises(AdapterError, match=match):
+        read_reconstruction(m)
+
+
+def test_damaged_binary_values(small_model, tmp_path):
+    import struct
+
+    m = _copy_model(small_model[0], tmp_path / "m")
+    cams = bytearray((m / "cameras.bin").read_bytes())
+    struct.pack_into("<i", cams, 12, 99)  # model id of camera 1
+    (m / "cameras.bin").write_bytes(bytes(cams))
+    with pytest.raises(AdapterError, match=r"cameras.bin: camera 1: unknown camera model id 99"):
+        read_reconstruction(m)
+    m = _copy_model(small_model[0], tmp_path / "m2")
+    img = bytearray((m / "images.bin").read_bytes())
+    struct.pack_into("<d", img, 12, 0.5)  # qw of image 1
+    (m / "images.bin").write_bytes(bytes(img))
+    with pytest.raises(AdapterError, match=r"images.bin: image 1: the rotation quaternion has norm"):
+        read_reconstruction(m)
+
+
+@pytest.mark.parametrize(
+    "name, edit, match",
+    [
+        ("cameras.txt", lambda r: r.replace("SIMPLE_RADIAL 3000", "SIMPLE_RADIAL 3000.5"), r"cameras.txt, line 4: "),
+        ("cameras.txt", lambda r: r.replace("SIMPLE_RADIAL", "BROWN"), r"line 4: camera 1: unknown camera model"),
+        ("images.txt", lambda r: r.replace("IMG_0002.jpg", "IMG_0002.jpg extra"), r"images.txt, line \d+: expected"),
+        ("images.txt", lambda r: re.sub(r" \d+ \n", " -7 \n", r, count=1), r"images.txt, line 6: image 1: POINT3D_ID"),
+        ("points3D.txt", lambda r: r.replace("\n1 ", "\n1 nan ", 1), r"points3D.txt, line \d+: "),
+        (
+            "points3D.txt",
+            lambda r: r.rstrip("\n").rsplit("\n", 1)[0] + "\n",
+            r"images.txt, line \d+: image \d+: "
+            r"point2D \d+ observes point3D \d+, which is not in points3D.txt",
+        ),  # fmt: skip
+    ],
+)
+def test_damaged_text_model(small_model, tmp_path, name, edit, match):
+    m = _copy_model(small_model[1], tmp_path / "m")
+    (m / name).write_text(edit((m / name).read_text()))
+    with pytest.raises(AdapterError, match=match):
+        read_reconstruction(m)
+
+
+def test_mixed_or_half_rig_models(small_model, tmp_path):
+    m = _copy_model(small_model[0], tmp_path / "m")
+    (m / "images.bin").unlink()
+    (m / "images.txt").write_text((small_model[1] / "images.txt").read_text())
+    with pytest.raises(AdapterError, match="must all be .bin or all .txt"):
+        read_reconstruction(m)
+    m = _copy_model(small_model[0], tmp_path / "m2")
+    (m / "frames.bin").unlink()
+    with pytest.raises(AdapterError, match="holds rigs.bin but not frames.bin"):
+        read_reconstruction(m)
+    m = _copy_model(small_model[0], tmp_path / "m3")  # a model from before rigs and frames still reads
+    (m / "frames.bin").unlink()
+    (m / "rigs.bin").unlink()
+    assert read_reconstruction(m).num_reg_images() == 8
+
+
+def test_unusable_camera_is_named(small_model, tmp_path):
+    m = _copy_model(small_model[1], tmp_path / "m")
+    rows = re.sub(r"-0\.05\d*", "1e300", (m / "cameras.txt").read_text())
+    (m / "cameras.txt").write_text(rows)
+    with pytest.raises(AdapterError, match=r"image 1 \(IMG_0000.jpg\): point2D \d+ .* through camera 1 "):
+        read_colmap(m)
