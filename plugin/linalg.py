@@ -65,6 +65,7 @@ __all__ = [
 DENSE_MAX = 2500
 DENSE_INVERSE_MAX = 8000  # dense LAPACK inverse up to here (tested to 12 000; crashed at 16 500, see spd_inverse)
 _CHUNK = 1 << 15  # rows per chunk of the per-observation / per-pair products (bounds the temporaries)
+_THREADS = int(os.environ.get("ORTHOAP_THREADS", "2") or 2)  # threads of the per-row sums (1: none)
 _BLAS_SERIAL = 1 << 18  # m·n·k of one BLAS call kept below OpenBLAS's threading threshold (see ``tdot``)
 
 
@@ -671,6 +672,17 @@ def seg_outer(X: np.ndarray, Y: np.ndarray, seg: np.ndarray, n_seg: int) -> np.n
     return (E.T @ np.ascontiguousarray(Y).reshape(c * R, b)).reshape(n_seg, a, b)
 
 
+def _both_rows(fn) -> None:
+    """fn(0) and fn(1) on two threads (numpy's and scipy's kernels release the GIL), or in turn on one core."""
+    if min(os.cpu_count() or 1, _THREADS) < 2:
+        fn(0)
+        fn(1)
+        return
+    with ThreadPoolExecutor(2) as pool:
+        for f in [pool.submit(fn, 0), pool.submit(fn, 1)]:
+            f.result()
+
+
 class BlockSchur:
     """Weighted normal equations of one state in blocks, and the damped reduced system.
 
@@ -696,23 +708,29 @@ class BlockSchur:
         cols = (cams[0].cx, cams[0].cy) if one else (np.arange(g), np.arange(g))
         pv = [np.zeros((m, 3, 4 + len(c))) for c in cols]
         ue = [np.zeros((n, 6, 7 + len(c))) for c in cols]
-        gcg = np.zeros(g)
-        for sl, ui, ii, up, ip in st.obs_chunks():
-            Jg = None if one else self._camera_rows(sl, k)
-            for row in (0, 1):
-                jr = (cams[0].jx if row == 0 else cams[0].jy)[sl] if one else Jg[:, row]
+        ugg = [np.zeros((len(c), len(c))) for c in cols]
+        gcg = [np.zeros(len(c)) for c in cols]
+
+        def row_sums(row: int) -> None:  # the x rows and the y rows are independent: one thread each
+            for sl, ui, ii, up, ip in st.obs_chunks():
+                jr = (cams[0].jx if row == 0 else cams[0].jy)[sl] if one else self._camera_rows(sl, k)[:, row]
                 Br = np.ascontiguousarray(B[sl, row : row + 1])  # (c, 1, 3)
                 rr = r[sl, row, None, None]  # (c, 1, 1)
                 pv[row][up] += seg_outer(Br, np.concatenate([Br, rr, jr[:, None, :]], axis=2), ip, len(up))
                 if g:
-                    c = cols[row]
-                    self.Ugg[np.ix_(c, c)] += tdot(jr, jr)
-                    gcg[c] += tdot(jr, rr.ravel())
+                    ugg[row] += tdot(jr, jr)
+                    gcg[row] += tdot(jr, rr.ravel())
                 if n:
                     Ar = np.ascontiguousarray(A[sl, row : row + 1])
                     ue[row][ui] += seg_outer(Ar, np.concatenate([Ar, rr, jr[:, None, :]], axis=2), ii, len(ui))
-            if n:
-                self.WeT[sl] = np.matmul(_t(B[sl]), A[sl])
+                if n and row == 0:
+                    self.WeT[sl] = np.matmul(_t(B[sl]), A[sl])
+
+        _both_rows(row_sums)
+        gcg_full = np.zeros(g)
+        for row in (0, 1):
+            self.Ugg[np.ix_(cols[row], cols[row])] += ugg[row]
+            gcg_full[cols[row]] += gcg[row]
         self.V = pv[0][:, :, :3] + pv[1][:, :, :3]
         self.gp = -(pv[0][:, :, 3] + pv[1][:, :, 3])
         self.Wg = np.empty((m, 3, g))
@@ -722,12 +740,12 @@ class BlockSchur:
             for a in range(0, m, _CHUNK // 4):
                 both = np.concatenate([pv[0][a : a + _CHUNK // 4, :, 4:], pv[1][a : a + _CHUNK // 4, :, 4:]], axis=2)
                 self.Wg[a : a + _CHUNK // 4] = sdot(both.reshape(-1, len(sel)), sel).reshape(-1, 3, g)
-        del pv
+        pv.clear()
         self.Uee = ue[0][:, :, :6] + ue[1][:, :, :6]
         self.Ueg = np.zeros((n, 6, g))
         for row in (0, 1):
             self.Ueg[:, :, cols[row]] += ue[row][:, :, 7:]
-        self.gc = np.concatenate([-(ue[0][:, :, 6] + ue[1][:, :, 6]).ravel(), -gcg])
+        self.gc = np.concatenate([-(ue[0][:, :, 6] + ue[1][:, :, 6]).ravel(), -gcg_full])
 
     def jc_dot(self, dc: np.ndarray) -> np.ndarray:
         """Jc dc (2k,) from the blocks: A_o dc_e(image o) + J_g,o dc_g."""
