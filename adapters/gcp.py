@@ -76,6 +76,7 @@ class GroundControl:
     crs : pyproj.CRS or None      None: local Cartesian coordinates
     plan_only : bool              every height was missing (all Z = 0 in gcp_list.txt)
     source : str                  file the control came from
+    mark_source : str             file the marks came from (the marks CSV; "" = ``source``)
     """
 
     names: list[str]
@@ -88,6 +89,7 @@ class GroundControl:
     crs: object = None
     plan_only: bool = False
     source: str = ""
+    mark_source: str = ""
 
     @property
     def n(self) -> int:
@@ -105,6 +107,11 @@ class GroundControl:
     def marks_per_point(self) -> np.ndarray:
         return np.bincount(self.mark_point, minlength=self.n)
 
+    @property
+    def marks_file(self) -> str:
+        """The file that holds the marks (and whose line numbers ``mark_line`` gives)."""
+        return self.mark_source or self.source
+
 
 # ---------------------------------------------------------------- CRS
 
@@ -121,10 +128,10 @@ def parse_crs(text: str, path: str | None = None, line: int | None = None):
         if not 1 <= zone <= 60:
             raise AdapterError(f"UTM zone {zone} is out of range 1..60", path, line)
         return CRS.from_epsg((32600 if m.group(2).upper() == "N" else 32700) + zone)
-    if s.isdigit():
+    if s.isascii() and s.isdigit():
         s = f"EPSG:{s}"
     try:
-        return CRS.from_user_input(s)
+        crs = CRS.from_user_input(s)
     except CRSError as exc:
         raise AdapterError(
             f"{s!r} is not a coordinate reference system pyproj knows ({exc}); give an EPSG code "
@@ -132,6 +139,49 @@ def parse_crs(text: str, path: str | None = None, line: int | None = None):
             path,
             line,
         ) from None
+    _to_wgs84(crs, s, path, line)
+    return crs
+
+
+def _to_wgs84(crs, text: str, path: str | None = None, line: int | None = None):
+    """The transformer CRS (3D) → WGS84 (EPSG:4979); an ``AdapterError`` if there is none."""
+    from pyproj import CRS, Transformer
+    from pyproj.exceptions import ProjError
+
+    why = None
+    if not (crs.is_geographic or crs.is_projected or crs.is_geocentric):
+        why = "it has no horizontal coordinates"
+    else:
+        try:
+            Transformer.from_crs(crs.to_3d(), CRS("EPSG:4978"), always_xy=True)  # as LocalFrame needs it
+            return Transformer.from_crs(crs.to_3d(), CRS("EPSG:4979"), always_xy=True)
+        except (ProjError, ValueError, TypeError) as exc:
+            why = str(exc)
+    raise AdapterError(
+        f"{text!r} ({crs.name}) cannot be converted to WGS84 ({why}); ground control needs a horizontal "
+        "Earth CRS: give a projected or geographic EPSG code (EPSG:32611) or a PROJ string",
+        path,
+        line,
+    )
+
+
+def _check_coordinates(crs, xyz, lines, path: str) -> None:
+    """Every control point must map to WGS84 (inside the CRS's domain): else name the line."""
+    if crs is None or not len(xyz):
+        return
+    xyz = np.asarray(xyz, float)
+    z = np.nan_to_num(xyz[:, 2])
+    lon, lat, h = _to_wgs84(crs, crs.to_string(), path).transform(xyz[:, 0], xyz[:, 1], z)
+    ok = np.isfinite(lon) & np.isfinite(lat) & np.isfinite(h) & (np.abs(np.nan_to_num(lat, nan=99.0)) <= 90.0)
+    bad = np.flatnonzero(~ok)
+    if bad.size:
+        k = int(bad[0])
+        order = " (a geographic CRS takes longitude, then latitude)" if crs.is_geographic else ""
+        raise AdapterError(
+            f"coordinates ({xyz[k, 0]:.10g}, {xyz[k, 1]:.10g}) are outside the domain of {crs.name}{order}",
+            path,
+            int(lines[k]),
+        )
 
 
 @dataclass(frozen=True)
@@ -215,22 +265,36 @@ def _text(src) -> tuple[str, str]:
         return src.read(), getattr(src, "name", "<stream>")
     path = Path(src)
     try:
-        return path.read_text(encoding="utf-8-sig"), str(path)
-    except UnicodeDecodeError as exc:
-        raise AdapterError(f"not a UTF-8 text file ({exc.reason})", str(path)) from exc
+        raw = path.read_bytes()
     except OSError as exc:
         raise AdapterError(f"cannot be read ({exc.strerror})", str(path)) from exc
+    try:
+        return raw.decode("utf-8-sig"), str(path)
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise AdapterError(f"not a UTF-8 text file ({exc.reason})", str(path), line) from None
+
+
+_LINE_END = re.compile(r"\r\n|\r|\n")
+
+
+def _lines(text: str) -> list[str]:
+    """Lines as editors count them (\\n, \\r\\n or \\r; not the other Unicode breaks of ``splitlines``)."""
+    rows = _LINE_END.split(text)
+    return rows[:-1] if rows and rows[-1] == "" else rows
 
 
 def _num(tok: str, path: str, line: int, what: str) -> float:
     try:
+        if not tok.isascii() or "_" in tok:  # float() would take "١٢" and "1_000"
+            raise ValueError
         v = float(tok)
     except ValueError:
         raise AdapterError(f"{what}: expected a number, got {tok!r}", path, line) from None
     return v
 
 
-def _assemble(names, pts, sig, marks, crs, plan_only, path) -> GroundControl:
+def _assemble(names, pts, sig, marks, crs, plan_only, path, mark_path="") -> GroundControl:
     index = {n: i for i, n in enumerate(names)}
     mi = np.array([m[0] for m in marks], dtype=object)
     mp = np.array([index[m[1]] for m in marks], dtype=np.int64)
@@ -247,13 +311,28 @@ def _assemble(names, pts, sig, marks, crs, plan_only, path) -> GroundControl:
         crs=crs,
         plan_only=plan_only,
         source=path,
+        mark_source=mark_path if mark_path != path else "",
     )
+
+
+def _check_marks(marks, path: str) -> None:
+    """One mark per target and image: a second one is a copy or a mistake."""
+    seen = {}
+    for image, name, _, n in marks:
+        key = (name, image)
+        if key in seen:
+            raise AdapterError(
+                f"target {name!r} is marked twice on image {image} (first on line {seen[key]}); keep one of the lines",
+                path,
+                n,
+            )
+        seen[key] = n
 
 
 def read_gcp_list(src) -> GroundControl:
     """Read an ODM ``gcp_list.txt`` (see the module docstring)."""
     text, path = _text(src)
-    lines = text.splitlines()
+    lines = _lines(text)
     header = None
     rows = []
     for n, raw in enumerate(lines, start=1):
@@ -308,27 +387,42 @@ def read_gcp_list(src) -> GroundControl:
             pts[name] = (xyz, n)
             names.append(name)
         marks.append((image, name, (vals[3], vals[4]), n))
+    _check_marks(marks, path)
+    _check_coordinates(crs, [pts[k][0] for k in names], [pts[k][1] for k in names], path)
     return _assemble(names, [pts[k][0] for k in names], np.full((len(names), 3), np.nan), marks, crs, plan_only, path)
 
 
 def _csv_rows(text: str, path: str):
+    """(line, stripped fields) of the data rows; ``line`` is where the row starts."""
     sample = text[:2048]
     delim = ";" if sample.count(";") > sample.count(",") else ","
-    for n, row in enumerate(csv.reader(io.StringIO(text), delimiter=delim), start=1):
+    reader = csv.reader(io.StringIO(text, newline=""), delimiter=delim, strict=True)
+    n = 1
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as exc:
+            raise AdapterError(f"not valid CSV ({exc})", path, reader.line_num or n) from None
         row = [c.strip() for c in row]
+        start, n = n, reader.line_num + 1
         if not row or not any(row) or row[0].startswith("#"):
             continue
-        yield n, row
+        yield start, row
 
 
 def _is_header(row, numeric_cols) -> bool:
+    """A header has a non-number in every numeric column (a data row with one typo is not a header)."""
     for k in numeric_cols:
-        if k < len(row) and row[k]:
-            try:
-                float(row[k])
-            except ValueError:
-                return True
-    return False
+        if k >= len(row) or not row[k]:
+            return False
+        try:
+            float(row[k])
+            return False
+        except ValueError:
+            pass
+    return True
 
 
 def read_gcp_csv(points, marks, crs=None) -> GroundControl:
@@ -357,6 +451,8 @@ def read_gcp_csv(points, marks, crs=None) -> GroundControl:
         z = np.nan if row[3] == "" else _num(row[3], path, n, "Z")
         if not (np.isfinite(x) and np.isfinite(y)):
             raise AdapterError(f"point {name!r}: X and Y must be finite", path, n)
+        if np.isinf(z):
+            raise AdapterError(f"point {name!r}: Z must be finite (leave it empty for a plan point)", path, n)
         s = [np.nan, np.nan, np.nan]
         if len(row) >= 5 and row[4]:
             s[0] = s[1] = s[2] = _num(row[4], path, n, "sigma")
@@ -369,6 +465,7 @@ def read_gcp_csv(points, marks, crs=None) -> GroundControl:
         sig.append(s)
     if not names:
         raise AdapterError("holds no control points", path)
+    _check_coordinates(crs, pts, [seen[k] for k in names], path)
     mtext, mpath = _text(marks)
     mk = []
     for k, (n, row) in enumerate(_csv_rows(mtext, mpath)):
@@ -376,12 +473,17 @@ def read_gcp_csv(points, marks, crs=None) -> GroundControl:
             continue
         if len(row) != 4:
             raise AdapterError(f"expected 'image, name, u, v', got {len(row)} fields", mpath, n)
+        if not row[0]:
+            raise AdapterError("a mark needs the image name in the first column", mpath, n)
         if row[1] not in seen:
             raise AdapterError(f"mark of unknown point {row[1]!r}; it is not in {path}", mpath, n)
         u, v = _num(row[2], mpath, n, "u"), _num(row[3], mpath, n, "v")
+        if not (np.isfinite(u) and np.isfinite(v)):
+            raise AdapterError(f"mark of {row[1]!r}: u and v must be finite pixel coordinates", mpath, n)
         mk.append((row[0], row[1], (u, v), n))
+    _check_marks(mk, mpath)
     plan_only = bool(np.all(~np.isfinite(np.array(pts)[:, 2])))
-    return _assemble(names, pts, sig, mk, crs, plan_only, path)
+    return _assemble(names, pts, sig, mk, crs, plan_only, path, mpath)
 
 
 def read_ground_control(path, marks=None, crs=None) -> GroundControl:

@@ -89,6 +89,12 @@ def test_all_zero_heights_are_plan_only(caplog):
         ("EPSG:32616\n1 2 x 4 5 a.jpg", "column 3"),
         ("EPSG:32616\n1 2 3 4 5 a.jpg g\n1 9 3 4 5 b.jpg g", "one set of coordinates"),
         ("WGS84 UTM 61N\n1 2 3 4 5 a.jpg", "zone"),
+        ("EPSG:999999\n1 2 3 4 5 a.jpg", r"line 1: 'EPSG:999999' is not a coordinate reference system"),
+        ("EPSG:5703\n1 2 3 4 5 a.jpg", r"line 1: 'EPSG:5703' \(.*\) cannot be converted to WGS84"),  # vertical only
+        ("EPSG:4326\n-117 95 3 4 5 a.jpg g", r"line 2: coordinates \(-117, 95\) are outside the domain"),
+        ("EPSG:32616\n1 2 nan 4 5 a.jpg", "line 2: NaN or inf"),
+        ("EPSG:32616\n1 2 1_0 4 5 a.jpg", r"line 2: column 3: expected a number, got '1_0'"),
+        ("EPSG:32616\n1 2 3 4 5 a.jpg g\n1 2 3 6 7 a.jpg g", r"line 3: target 'g' is marked twice on image a.jpg"),
     ],
 )
 def test_gcp_list_errors(text, match):
@@ -113,6 +119,44 @@ def test_csv_control(tmp_path):
         read_gcp_csv(pts, bad)
     with pytest.raises(OptionsError, match="marks"):
         read_ground_control(pts)
+
+
+def test_gcp_list_lines_as_editors_count_them(tmp_path):
+    p = tmp_path / "g.txt"
+    p.write_bytes(b"EPSG:32616\r\n1 2 3 4 5 a\x1cb.jpg g\r\n1 2 3 4 x b.jpg g\r\n")  # \x1c is no line break
+    with pytest.raises(AdapterError, match=r"g.txt, line 3: column 5"):
+        read_gcp_list(p)
+    p.write_bytes(b"EPSG:32616\n1 2 3 4 5 a.jpg\n1 2 3 4 5 \xff.jpg\n")
+    with pytest.raises(AdapterError, match=r"g.txt, line 3: not a UTF-8 text file"):
+        read_gcp_list(p)
+
+
+@pytest.mark.parametrize(
+    "points, marks, match",
+    [
+        ("A,1,2,3\nB,4,5\n", "I1,A,1,2\n", r"p.csv, line 2: expected 'name, X, Y, Z"),  # missing column
+        ("A,1,2,3\nA,4,5,6\n", "I1,A,1,2\n", r"p.csv, line 2: point 'A' is listed twice \(first on line 1\)"),
+        ("A,1,2,inf\n", "I1,A,1,2\n", r"p.csv, line 1: point 'A': Z must be finite"),
+        ("A,1,2,3\n", "I1,A,1,nan\n", r"m.csv, line 1: mark of 'A': u and v must be finite"),
+        ("A,1,2,3\n", "I1,A,1,2\nI1,A,3,4\n", r"m.csv, line 2: target 'A' is marked twice on image I1"),
+        ("A,1,2,3\n", 'I1,A,"1"x,2\n', r"m.csv, line 1: not valid CSV"),
+        ("A,1,2,3\n", "I1,A,1x,2\nI1,A,3,4\n", r"m.csv, line 1: u: expected a number, got '1x'"),  # not a header
+        ("A,1,2,3\n", ",A,1,2\n", r"m.csv, line 1: a mark needs the image name"),
+    ],
+)
+def test_csv_errors(tmp_path, points, marks, match):
+    (tmp_path / "p.csv").write_text(points)
+    (tmp_path / "m.csv").write_text(marks)
+    with pytest.raises(AdapterError, match=match):
+        read_gcp_csv(tmp_path / "p.csv", tmp_path / "m.csv")
+
+
+def test_csv_marks_file_is_the_marks_source(tmp_path):
+    (tmp_path / "p.csv").write_text("A,1,2,3\n")
+    (tmp_path / "m.csv").write_text("image,name,u,v\nI1,A,1,2\n")
+    gc = read_gcp_csv(tmp_path / "p.csv", tmp_path / "m.csv")
+    assert gc.source.endswith("p.csv") and gc.marks_file.endswith("m.csv") and gc.mark_line.tolist() == [2]
+    assert _gl(ODM).marks_file == "<stream>"
 
 
 def test_local_frame_round_trip_and_metric():
