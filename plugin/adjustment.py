@@ -25,7 +25,7 @@ from .block import Block
 from .cofactors import Cofactors, DenseCofactors, cofactors
 from .datum import check_datum, describe_datum
 from .errors import OptionsError, RankDeficientError
-from .linalg import BlockSchur, cached_structure, factor, point_blocks, rank_check, structured
+from .linalg import BlockSchur, cached_structure, factor, inv3, point_blocks, rank_check, structured
 from .model import (
     jacobian_blocks,
     point_jacobian_cached,
@@ -433,9 +433,10 @@ def _covariance(ne: _Normal, lay: Layout, opt: AdjustOptions, sigma0: float) -> 
     """
     Qcc = DenseCofactors(np.zeros((0, 0)))
     if lay.n:
-        S, _ = _rank_check_at(ne, lay, opt)
-        Qcc = cofactors(S, upper=getattr(ne, "parts", None) is not None, method=opt.solver, form=opt.cofactors)
-    point_cov = _point_cofactors(ne, np.linalg.inv(ne.V), Qcc) * sigma0**2
+        S, checked = _rank_check_at(ne, lay, opt)
+        upper = getattr(ne, "parts", None) is not None
+        Qcc = cofactors(S, upper=upper, method=opt.solver, form=opt.cofactors, checked=checked)
+    point_cov = _point_cofactors(ne, inv3(ne.V), Qcc) * sigma0**2
     point_cov[~lay.free_point.any(axis=1)] = 0.0
     point_cov *= lay.free_point[:, :, None] & lay.free_point[:, None, :]
     return Qcc, point_cov
@@ -463,7 +464,7 @@ def _solution_normal(ne: _Normal) -> np.ndarray:
     """Complete the normal equations at the solution (W of the block-structured form); returns V⁻¹."""
     if ne.W is None:  # block-structured normal equations: W once, at the solution
         ne.W = ne.parts.w_sparse()
-    return np.linalg.inv(ne.V)
+    return inv3(ne.V)
 
 
 def covariance(res: AdjustmentResult, options: AdjustOptions | None = None) -> AdjustmentResult:

@@ -26,7 +26,7 @@ from .linalg import DENSE_INVERSE_MAX, Factor, factor, serial_blas, spd_inverse
 
 __all__ = ["Cofactors", "DenseCofactors", "SelectedCofactors", "cofactors", "selected_inverse", "SELECTED_MIN"]
 
-SELECTED_MIN = 2000  # "auto": the selected inverse above this many reduced unknowns (dense LAPACK below)
+SELECTED_MIN = 2000  # "auto": the selected inverse above this many reduced unknowns, or with a sparse factor
 _D6 = np.arange(6)
 
 
@@ -76,6 +76,7 @@ class SelectedCofactors:
     indptr: np.ndarray
     indices: np.ndarray
     data: np.ndarray
+    scale: np.ndarray | None = None  # the factor is of diag(s) S diag(s): S⁻¹ y = s ∘ solve(s ∘ y)
     _iperm: np.ndarray = field(init=False, repr=False)
     _keys: np.ndarray = field(init=False, repr=False)
 
@@ -120,13 +121,17 @@ class SelectedCofactors:
         idx = np.asarray(idx, dtype=np.int64)
         e = np.zeros((self.n, len(idx)))
         e[idx, np.arange(len(idx))] = 1.0
-        return self.factor.solve(e).T
+        return self.dot(e).T
 
     def dot(self, y: np.ndarray) -> np.ndarray:
-        return self.factor.solve(y)
+        if self.scale is None:
+            return self.factor.solve(y)
+        s = self.scale if np.ndim(y) == 1 else self.scale[:, None]
+        return s * self.factor.solve(s * y)
 
     def dense(self) -> np.ndarray:
-        return self.factor.inverse()
+        q = self.factor.inverse()
+        return q if self.scale is None else self.scale[:, None] * q * self.scale[None, :]
 
 
 Cofactors = DenseCofactors | SelectedCofactors
@@ -205,22 +210,38 @@ def selected_inverse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray) 
     return out
 
 
-def cofactors(S, upper: bool = False, method: str = "auto", form: str = "auto") -> Cofactors:
+def cofactors(S, upper: bool = False, method: str = "auto", form: str = "auto", checked=None) -> Cofactors:
     """Qcc = S⁻¹ of the SPD reduced matrix ``S`` (sparse or dense; ``upper``: only its upper triangle is valid).
 
-    form: "dense" (full matrix), "selected" (selected inverse), "auto" (selected above ``SELECTED_MIN`` unknowns).
+    form: "dense" (full matrix), "selected" (selected inverse), "auto" (selected above ``SELECTED_MIN`` unknowns
+    or when ``checked`` holds a sparse factor; dense LAPACK otherwise).
     method: the factorisation backend for the selected form ("auto", "sparse": CHOLMOD if installed, else SuperLU).
+    checked: ``linalg.rank_check``'s (factor of diag(s) S diag(s), s), re-used instead of a new factorisation.
     """
     n = S.shape[0]
-    if form == "auto":
-        form = "selected" if n > SELECTED_MIN else "dense"
-    if form == "dense" or n == 0:
+    f, scale = checked if checked is not None else (None, None)
+    if form == "auto":  # the selected inverse when a sparse factor is at hand or the system is large
+        form = "selected" if n > SELECTED_MIN or (f is not None and f.method != "dense") else "dense"
+
+    if n == 0:
+        return DenseCofactors(np.zeros((0, 0)))
+    if form == "dense":
+        if f is not None and (f.method == "dense" or n <= DENSE_INVERSE_MAX // 4):
+            return DenseCofactors(scale[:, None] * f.inverse() * scale[None, :])
         return DenseCofactors(spd_inverse(S, upper=upper, method=method if n > DENSE_INVERSE_MAX else "dense"))
-    f = factor(S, "sparse" if method in ("auto", "dense") else method, upper)
-    L, perm = f.cholesky_csc()
+    if f is None or f.method == "dense":
+        f, scale = factor(S, "sparse" if method in ("auto", "dense") else method, upper), None
+    lower = f.cholesky_csc()
+    if lower is None:  # pragma: no cover - SuperLU pivoted off the diagonal
+        return DenseCofactors(f.inverse() if scale is None else scale[:, None] * f.inverse() * scale[None, :])
+    L, perm = lower
     with serial_blas():
         try:
             z = selected_inverse(L.indptr, L.indices, L.data)
         except PatternError:  # pragma: no cover - a backend whose factor pattern is not closed
-            return DenseCofactors(f.inverse())
-    return SelectedCofactors(f, perm, L.indptr, L.indices, z)
+            q = f.inverse()
+            return DenseCofactors(q if scale is None else scale[:, None] * q * scale[None, :])
+    if scale is not None:
+        cols = np.repeat(np.arange(n), np.diff(L.indptr))
+        z *= scale[perm[L.indices]] * scale[perm[cols]]
+    return SelectedCofactors(f, perm, L.indptr, L.indices, z, scale)

@@ -285,9 +285,12 @@ def factor(a, method: str = "auto", upper: bool = False, cache=None) -> Factor:
 
 
 def _scaled(a, s: np.ndarray):
+    """diag(s) a diag(s), keeping a sparse matrix's pattern (its explicit zeros included: see ``cofactors``)."""
     if sp.issparse(a):
-        d = sp.diags(s)
-        return (d @ a @ d).tocsr()
+        c = sp.csr_matrix(a, copy=True)
+        rows = np.repeat(np.arange(c.shape[0]), np.diff(c.indptr))
+        c.data *= s[rows] * s[c.indices]
+        return c
     return a * s[:, None] * s[None, :]
 
 
@@ -930,23 +933,25 @@ class BlockSchur:
         out = Vinv.copy()
         if Q.n == 0:
             return out
-        n, g, op, oi = (st.n_img if st.eo else 0), st.n_glob, st.obs_point, st.obs_image
+        n, g = (st.n_img if st.eo else 0), st.n_glob
         Yg = np.matmul(_t(self.Wg), Vinv) if g else None  # (m, g, 3)
         Qg = Q.rows(np.arange(6 * n, 6 * n + g)) if g else None  # (g, 6n + g)
         if n:
             YT = self._yt(Vinv)  # (k, 3, 6)
             self._pair_cofactors(YT, Q, out)
             if g:
-                Qeg = np.ascontiguousarray(Qg[:, : 6 * n].T).reshape(n, 6, g)
-                t = np.zeros_like(out)
-                for sl, _, _, up, ip in st.obs_chunks():
-                    h = np.matmul(Qeg[oi[sl]], Yg[op[sl]])  # (c, 6, 3)
-                    t[up] += seg_outer(_t(YT[sl]), h, ip, len(up))
+                t = np.matmul(self._yqeg(Vinv, Qg), Yg)  # Σ_o Y_o Q[i_o, g] Y_g,pᵀ per point
                 out += t + _t(t)
         if g:
             Qgg = np.ascontiguousarray(Qg[:, 6 * n :])
             out += np.matmul(_t(Yg), np.matmul(Qgg, Yg))
         return out
+
+    def _yqeg(self, Vinv: np.ndarray, Qg: np.ndarray) -> np.ndarray:
+        """Σ over the observations of each point of Y_o Q[i_o, g] = V⁻¹ (W_eᵀ Q_eg)_p (m, 3, g): one sparse product."""
+        n, g = self.st.n_img, self.st.n_glob
+        weq = (self.we_sparse().T @ np.ascontiguousarray(Qg[:, : 6 * n].T)).reshape(-1, 3, g)
+        return np.matmul(Vinv, weq)
 
     def _pair_cofactors(self, YT: np.ndarray, Q, out: np.ndarray) -> None:
         """out += Σ over observation pairs of a point of Y_aᵀ Q[i_a, i_b] Y_b (+ its transpose when i_a < i_b)."""
@@ -1000,9 +1005,7 @@ class BlockSchur:
                     u, loc = np.unique(idx, return_inverse=True)
                     acc[u] += seg_outer(np.ones((len(idx), 1, 1)), val.reshape(-1, 1, 6), loc, len(u)).reshape(-1, 2, 3)
             if g:
-                Cg = np.zeros((m, g, 3))
-                for sl, _, _, up, ip in st.obs_chunks():
-                    Cg[up] -= seg_outer(Qeg[oi[sl]], _t(YT[sl]), ip, len(up))
+                Cg = -_t(self._yqeg(Vinv, Qg))  # −Σ_o Q[g, i_o] Y_oᵀ per point
         if g:
             Cg = (np.zeros((m, g, 3)) if Cg is None else Cg) - np.matmul(Qgg, Yg)
         Qdiag = Q.image_blocks(np.arange(n), np.arange(n)) if n else None
