@@ -2,6 +2,17 @@
 
 Steps (``georeference``):
 
+0. Bad marks are refused. A mark on an image that the model does not hold
+   (not registered), or outside its image (COLMAP pixels, origin at the
+   upper-left corner of the upper-left pixel: a mark must have 0 ≤ u < width
+   and 0 ≤ v < height), is an input error: ``AdapterError`` (exit code 2 in
+   the CLI) naming the marks file, the line, the target, the image and the
+   fix. Such a line is a typo or a mark meant for another model, and leaving
+   it out silently would weaken the control without anyone noticing. With
+   ``skip_bad_marks`` (``--skip-bad-marks``) they are left out with a warning
+   each, and the report lists them (``marks[].left_out``). A mark that is
+   merely far from its triangulated target (step 1) is not bad input but a
+   possible gross error: it is flagged and left out, never refused.
 1. Every target with at least two marks on registered images is triangulated
    from its marks with COLMAP's poses and camera model
    (``pycolmap.estimate_triangulation``, LO-RANSAC on the reprojection error,
@@ -46,6 +57,7 @@ from .gcp import GroundControl, LocalFrame, split_check
 __all__ = [
     "GeorefOptions",
     "GeorefProject",
+    "bad_marks",
     "triangulate_marks",
     "fit_similarity",
     "georeference",
@@ -75,6 +87,7 @@ class GeorefOptions:
     check_fraction: float | None = None
     check_seed: int = 0
     max_points: int | None = None
+    skip_bad_marks: bool = False  # marks on unregistered images / outside the image: refused unless True
 
     def check(self) -> None:
         for key in ("gcp_sigma_xy", "mark_sigma_px", "tie_sigma_px", "mark_tol_px", "height_prior_sigma_m"):
@@ -102,6 +115,7 @@ class Triangulation:
     mark_used: np.ndarray  # (m,) bool: on a registered image and an inlier
     mark_error_px: np.ndarray  # (m,) reprojection error of each mark at the robust point (NaN: none)
     mark_image: np.ndarray  # (m,) COLMAP image id (-1: image not in the model)
+    mark_left_out: list = field(default_factory=list)  # (m,) why a mark is not used ("" when it is)
 
 
 def _image_lookup(rec: pycolmap.Reconstruction) -> dict:
@@ -123,12 +137,66 @@ def _reprojection(rec, image_ids, xyz, uv) -> np.ndarray:
     return err
 
 
-def triangulate_marks(rec: pycolmap.Reconstruction, gc: GroundControl, mark_tol_px: float = 10.0) -> Triangulation:
-    """Robust triangulation of every target from its marks (see the module docstring)."""
+_SKIP_HINT = "pass --skip-bad-marks to leave such marks out"
+
+
+def bad_marks(rec: pycolmap.Reconstruction, gc: GroundControl) -> tuple[np.ndarray, list[tuple[int, str, str]]]:
+    """COLMAP image id of every mark (-1: not registered) and the bad marks as (row, reason, message).
+
+    Bad: on an image the model does not hold, or outside its image (0 ≤ u < width, 0 ≤ v < height).
+    """
     lookup = _image_lookup(rec)
     mimg = np.array([lookup.get(str(n), -1) for n in gc.mark_image], np.int64)
-    for name in sorted({str(n) for n, i in zip(gc.mark_image, mimg) if i < 0}):
-        log.warning("%s: marks on image %s are ignored: the image is not registered in the model", gc.source, name)
+    bad = []
+    for r in range(len(mimg)):
+        target, image = gc.names[gc.mark_point[r]], gc.mark_image[r]
+        if mimg[r] < 0:
+            msg = f"mark of target {target}: image {image} is not registered in the model; remove the line or"
+            bad.append((r, "image not registered", msg))
+            continue
+        cam = rec.cameras[rec.images[int(mimg[r])].camera_id]
+        u, v = gc.mark_uv[r]
+        if not (0.0 <= u < cam.width and 0.0 <= v < cam.height):
+            msg = (
+                f"mark of target {target} on image {image} at (u, v) = ({u:.6g}, {v:.6g}) px lies outside the image "
+                f"({cam.width} × {cam.height} px; COLMAP pixels from the upper-left corner: 0 ≤ u < {cam.width}, "
+                f"0 ≤ v < {cam.height}); fix the mark or"
+            )
+            bad.append((r, "outside the image", msg))
+    return mimg, bad
+
+
+def triangulate_marks(
+    rec: pycolmap.Reconstruction, gc: GroundControl, mark_tol_px: float = 10.0, skip_bad_marks: bool = False
+) -> Triangulation:
+    """Robust triangulation of every target from its marks (see the module docstring).
+
+    Marks on unregistered images or outside their image raise ``AdapterError``
+    unless ``skip_bad_marks``; then they are left out with a warning.
+    """
+    mimg, bad = bad_marks(rec, gc)
+    lines = gc.mark_line if gc.mark_line.size == len(mimg) else np.full(len(mimg), -1)
+    where = gc.marks_file
+    if bad and not skip_bad_marks:
+        r, _, msg = bad[0]
+        more = ""
+        if len(bad) > 1:
+            rest = ", ".join(str(int(lines[b[0]])) for b in bad[1:6]) + (", ..." if len(bad) > 6 else "")
+            more = f" ({len(bad) - 1} more such mark(s), on line(s) {rest})"
+        raise AdapterError(f"{msg} {_SKIP_HINT}{more}", where, int(lines[r]) if lines[r] >= 0 else None)
+    usable = mimg >= 0
+    reason = [""] * len(mimg)
+    for r, why, _ in bad:
+        usable[r] = False
+        reason[r] = why
+        log.warning(
+            "%s, line %d: mark of %s on %s left out (%s; --skip-bad-marks)",
+            where,
+            int(lines[r]),
+            gc.names[gc.mark_point[r]],
+            gc.mark_image[r],
+            why,
+        )
     opts = pycolmap.EstimateTriangulationOptions()
     opts.residual_type = pycolmap.TriangulationResidualType.REPROJECTION_ERROR
     opts.ransac.max_error = float(mark_tol_px)
@@ -136,7 +204,7 @@ def triangulate_marks(rec: pycolmap.Reconstruction, gc: GroundControl, mark_tol_
     xyz = np.full((gc.n, 3), np.nan)
     used = np.zeros(len(mimg), bool)
     for t in range(gc.n):
-        rows = np.flatnonzero((gc.mark_point == t) & (mimg >= 0))
+        rows = np.flatnonzero((gc.mark_point == t) & usable)
         if rows.size < 2:
             continue
         ims = [rec.images[int(mimg[r])] for r in rows]
@@ -149,20 +217,23 @@ def triangulate_marks(rec: pycolmap.Reconstruction, gc: GroundControl, mark_tol_
         xyz[t] = np.asarray(out["xyz"], float)
         used[rows] = np.asarray(out["inliers"], bool)
     err = _reprojection(rec, mimg, xyz[gc.mark_point], gc.mark_uv)
-    used &= np.isfinite(err) & (err <= mark_tol_px)
-    for r in np.flatnonzero((mimg >= 0) & ~used & np.isfinite(err)):
+    used &= usable & np.isfinite(err) & (err <= mark_tol_px)
+    for r in np.flatnonzero(usable & ~used & np.isfinite(err)):
+        reason[r] = "beyond the tolerance"
         log.warning(
             "%s, line %d: mark of %s on %s is %.1f px from the triangulated target (tolerance %.1f px): flagged, "
             "left out of the adjustment",
-            gc.source,
-            int(gc.mark_line[r]) if gc.mark_line.size else -1,
+            where,
+            int(lines[r]),
             gc.names[gc.mark_point[r]],
             gc.mark_image[r],
             err[r],
             mark_tol_px,
         )
     ok = np.isfinite(xyz).all(axis=1) & (np.bincount(gc.mark_point[used], minlength=gc.n) >= 2)
-    return Triangulation(xyz, ok, used, err, mimg)
+    for r in np.flatnonzero(usable & ~used):
+        reason[r] = reason[r] or "target not triangulated"
+    return Triangulation(xyz, ok, used, err, mimg, reason)
 
 
 def fit_similarity(
@@ -258,7 +329,7 @@ def georeference(
     origin = np.nanmean(gc.xyz, axis=0) if np.isfinite(gc.xyz[:, 2]).any() else np.r_[gc.xyz[:, :2].mean(axis=0), 0.0]
     frame = LocalFrame.at(gc.crs, origin)
     local = frame.to_local(gc.xyz)
-    tri = triangulate_marks(rec, gc, opt.mark_tol_px)
+    tri = triangulate_marks(rec, gc, opt.mark_tol_px, opt.skip_bad_marks)
     ctl_fit = np.flatnonzero(tri.ok & ~is_check)
     plan_only = bool(gc.plan_only or not np.isfinite(local[ctl_fit, 2]).any()) if ctl_fit.size else gc.plan_only
     if not plan_only and np.any(~np.isfinite(local[ctl_fit, 2])):
@@ -362,10 +433,12 @@ def georeference(
                 "image": str(gc.mark_image[r]),
                 "reprojection_px": _f(tri.mark_error_px[r]),
                 "used": bool(tri.mark_used[r]),
+                "left_out": tri.mark_left_out[r] or None,
             }
             for r in range(len(gc.mark_point))
         ],
         "mark_tol_px": opt.mark_tol_px,
+        "skip_bad_marks": opt.skip_bad_marks,
         "mark_sigma_px": opt.mark_sigma_px,
         "tie_sigma_px": opt.tie_sigma_px,
         "distortion": opt.distortion,

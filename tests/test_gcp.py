@@ -246,3 +246,65 @@ def test_copr_json_extra(copr_project):
     e, n = pts["gcp03"]["adjusted_crs"][:2]
     assert abs(e - 235269.89) < 5 and abs(n - 3811203.16) < 5  # back in UTM 11N
     assert len(extra["projection_centres_crs"]) == 38
+
+
+# ---------------------------------------------------------------- bad marks: refused, or left out on request
+
+
+@pytest.fixture(scope="module")
+def copr_rec():
+    return read_reconstruction(COPR / "sparse")
+
+
+def _copr_with(tmp_path, *extra: str) -> Path:
+    p = tmp_path / "gcp_list.txt"
+    p.write_text((COPR / "gcp_list.txt").read_text() + "".join(e + "\n" for e in extra))
+    return p
+
+
+UNREGISTERED = "235269.88\t3811198.11\t0.0\t1000.0\t1000.0\tIMG_0022.jpg\tgcp02"  # line 29
+OUTSIDE = "235269.88\t3811198.11\t0.0\t4272.0\t1000.0\tIMG_0046.jpg\tgcp02"  # u = width: outside
+
+
+def test_mark_on_unregistered_image_is_refused(copr_rec, tmp_path):
+    from orthoap.adapters.georef import triangulate_marks
+
+    gc = read_gcp_list(_copr_with(tmp_path, UNREGISTERED))
+    with pytest.raises(AdapterError) as err:
+        triangulate_marks(copr_rec, gc)
+    msg = str(err.value)
+    assert msg.startswith(f"{tmp_path / 'gcp_list.txt'}, line 29: mark of target gcp02: image IMG_0022.jpg is not")
+    assert "remove the line or pass --skip-bad-marks to leave such marks out" in msg
+
+
+def test_mark_outside_image_is_refused(copr_rec, tmp_path):
+    from orthoap.adapters.georef import triangulate_marks
+
+    gc = read_gcp_list(_copr_with(tmp_path, OUTSIDE, UNREGISTERED))
+    with pytest.raises(AdapterError, match=r"line 29: mark of target gcp02 on image IMG_0046.jpg at \(u, v\) = "
+                       r"\(4272, 1000\) px lies outside the image \(4272 × 2848 px.*--skip-bad-marks.*\(1 more such "
+                       r"mark\(s\), on line\(s\) 30\)"):  # fmt: skip
+        triangulate_marks(copr_rec, gc)
+    inside = OUTSIDE.replace("4272.0", "4271.99")  # the last pixel's right half is still inside
+    triangulate_marks(copr_rec, read_gcp_list(_copr_with(tmp_path, inside)))
+
+
+def test_skip_bad_marks_leaves_them_out_with_a_warning(copr_rec, tmp_path, caplog):
+    from orthoap.adapters.georef import triangulate_marks
+
+    gc = read_gcp_list(_copr_with(tmp_path, OUTSIDE, UNREGISTERED))
+    with caplog.at_level(logging.WARNING, logger="orthoap"):
+        tri = triangulate_marks(copr_rec, gc, skip_bad_marks=True)
+    assert "line 29: mark of gcp02 on IMG_0046.jpg left out (outside the image" in caplog.text
+    assert "line 30: mark of gcp02 on IMG_0022.jpg left out (image not registered" in caplog.text
+    assert not tri.mark_used[-2:].any() and tri.mark_left_out[-2:] == ["outside the image", "image not registered"]
+    ref = triangulate_marks(copr_rec, read_gcp_list(COPR / "gcp_list.txt"))
+    np.testing.assert_array_equal(tri.mark_used[:-2], ref.mark_used)  # the others as without the bad lines
+    np.testing.assert_allclose(tri.xyz, ref.xyz, equal_nan=True)
+
+
+def test_far_marks_stay_warnings(copr_project):
+    """gcp04's published mark on IMG_0031 is > 100 px off: flagged and left out, not refused (gross error)."""
+    m = {(m["target"], m["image"]): m for m in copr_project.report["marks"]}
+    assert m[("gcp04", "IMG_0031.jpg")]["left_out"] == "beyond the tolerance"
+    assert copr_project.report["skip_bad_marks"] is False

@@ -7,10 +7,14 @@ Each row of CASES is a test, and docs/robustness.md is this table as run:
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import json
+import logging
 import re
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -286,6 +290,185 @@ def c_not_converged(t):
     return _adjust(_block(t), "--max-iterations", "1", "--json", str(t / "out.json"))
 
 
+# ---- COLMAP models and ground control (a small synthetic project, built once and copied per case)
+
+
+@functools.lru_cache(maxsize=1)
+def _synth_base() -> Path:
+    from test_colmap import synth_project
+
+    from orthoap.adapters.colmap import write_reconstruction
+
+    base = Path(tempfile.mkdtemp(prefix="orthoap-robustness-"))
+    s = synth_project(base, strips=2, photos=5, points_per_image=40)
+    shutil.move(str(s.model), base / "bin")
+    shutil.move(str(s.gcp), base / "gcp_list.txt")
+    write_reconstruction(s.rec, base / "txt", text=True)
+    return base
+
+
+def _colmap(t: Path, text: bool = False) -> tuple[Path, Path]:
+    """(model folder, gcp_list.txt) copied into the case folder; binary model unless ``text``."""
+    base = _synth_base()
+    model = shutil.copytree(base / ("txt" if text else "bin"), t / "model")
+    gcp = Path(shutil.copy(base / "gcp_list.txt", t / "gcp_list.txt"))
+    return model, gcp
+
+
+def _georef(model: Path, gcp: Path, *extra: str) -> list[str]:
+    return ["adjust", str(model), "--gcp", str(gcp), "--ap", "ebner12", "--gcp-sigma", "0.01", *extra]
+
+
+def _gcp_field(gcp: Path, line: int, index: int, value: str) -> None:
+    rows = gcp.read_text().splitlines()
+    tok = rows[line - 1].split("\t")
+    tok[index] = value
+    rows[line - 1] = "\t".join(tok)
+    gcp.write_text("\n".join(rows) + "\n")
+
+
+def c_gcp_unknown_crs(t):
+    model, gcp = _colmap(t)
+    _edit(gcp, 1, "EPSG:999999")
+    return _georef(model, gcp)
+
+
+def c_gcp_vertical_crs(t):
+    model, gcp = _colmap(t)
+    _edit(gcp, 1, "EPSG:5703")
+    return _georef(model, gcp)
+
+
+def c_gcp_wrong_crs(t):
+    model, gcp = _colmap(t)
+    _edit(gcp, 1, "EPSG:4326")  # UTM coordinates under a geographic header
+    return _georef(model, gcp)
+
+
+def c_gcp_text_coordinate(t):
+    model, gcp = _colmap(t)
+    _gcp_field(gcp, 2, 1, "5199991,5")
+    return _georef(model, gcp)
+
+
+def c_gcp_too_few_fields(t):
+    model, gcp = _colmap(t)
+    _edit(gcp, 2, "\t".join(gcp.read_text().splitlines()[1].split("\t")[:5]))
+    return _georef(model, gcp)
+
+
+def c_gcp_name_two_coordinates(t):
+    model, gcp = _colmap(t)
+    rows = gcp.read_text().splitlines()
+    name = rows[1].split("\t")[6]
+    k = next(i for i, r in enumerate(rows[2:], start=3) if r.split("\t")[6] == name)
+    _gcp_field(gcp, k, 0, f"{float(rows[1].split(chr(9))[0]) + 2.5:.4f}")
+    return _georef(model, gcp)
+
+
+def c_gcp_duplicate_mark(t):
+    model, gcp = _colmap(t)
+    gcp.write_text(gcp.read_text() + gcp.read_text().splitlines()[1] + "\n")
+    return _georef(model, gcp)
+
+
+def c_gcp_unregistered_image(t):
+    model, gcp = _colmap(t)
+    _gcp_field(gcp, 2, 5, "IMG_0099.JPG")
+    return _georef(model, gcp)
+
+
+def c_gcp_outside_image(t):
+    model, gcp = _colmap(t)
+    _gcp_field(gcp, 2, 3, "3000.0")  # u = width: right of the last pixel
+    return _georef(model, gcp)
+
+
+def c_gcp_negative_v(t):
+    model, gcp = _colmap(t)
+    _gcp_field(gcp, 3, 4, "-0.5")
+    return _georef(model, gcp)
+
+
+def c_gcp_skip_bad_marks(t):
+    model, gcp = _colmap(t)
+    _gcp_field(gcp, 2, 5, "IMG_0099.JPG")
+    return _georef(model, gcp, "--skip-bad-marks")
+
+
+def _csv(t: Path, points: str, marks: str) -> list[str]:
+    model, _ = _colmap(t)
+    (t / "points.csv").write_text(points)
+    (t / "marks.csv").write_text(marks)
+    return _georef(model, t / "points.csv", "--gcp-marks", str(t / "marks.csv"))
+
+
+def c_csv_missing_column(t):
+    return _csv(t, "name,X,Y,Z\nA,10,20,5\nB,30,40\n", "IMG_0000.jpg,A,100,200\n")
+
+
+def c_csv_duplicate_name(t):
+    return _csv(t, "name,X,Y,Z\nA,10,20,5\nB,30,40,6\nA,50,60,7\n", "IMG_0000.jpg,A,100,200\n")
+
+
+def c_csv_mark_not_finite(t):
+    return _csv(t, "name,X,Y,Z\nA,10,20,5\n", "image,name,u,v\nIMG_0000.jpg,A,100,nan\n")
+
+
+def c_csv_broken_quote(t):
+    return _csv(t, "name,X,Y,Z\nA,10,20,5\n", 'image,name,u,v\nIMG_0000.jpg,A,"100"5,200\n')
+
+
+def c_cameras_bin_truncated(t):
+    model, gcp = _colmap(t)
+    (model / "cameras.bin").write_bytes((model / "cameras.bin").read_bytes()[:40])
+    return _georef(model, gcp)
+
+
+def c_images_bin_truncated(t):
+    model, gcp = _colmap(t)
+    data = (model / "images.bin").read_bytes()
+    (model / "images.bin").write_bytes(data[: data.rindex(b"IMG_") + 6])  # inside the last name
+    return _georef(model, gcp)
+
+
+def c_points3d_bin_flipped(t):
+    model, gcp = _colmap(t)
+    data = bytearray((model / "points3D.bin").read_bytes())
+    data[8 + 51 - 8 + 7] ^= 0x40  # high byte of the first track length
+    (model / "points3D.bin").write_bytes(bytes(data))
+    return _georef(model, gcp)
+
+
+def c_images_txt_garbage(t):
+    model, gcp = _colmap(t, text=True)
+    _edit(model / "images.txt", 5, "this is not an image line")
+    return _georef(model, gcp)
+
+
+def c_images_txt_nan_pose(t):
+    model, gcp = _colmap(t, text=True)
+    rows = (model / "images.txt").read_text().splitlines()
+    _edit(model / "images.txt", 5, " ".join(["1", "nan", *rows[4].split()[2:]]))
+    return _georef(model, gcp)
+
+
+def c_points3d_txt_unknown_image(t):
+    model, gcp = _colmap(t, text=True)
+    rows = (model / "points3D.txt").read_text().splitlines()
+    tok = rows[3].split()
+    tok[8] = "999"
+    _edit(model / "points3D.txt", 4, " ".join(tok))
+    return _georef(model, gcp)
+
+
+def c_model_mixed_formats(t):
+    model, gcp = _colmap(t)
+    (model / "images.bin").unlink()
+    shutil.copy(_synth_base() / "txt" / "images.txt", model / "images.txt")
+    return _georef(model, gcp)
+
+
 # (builder, what was tried, exit code, a regular expression the message must match)
 CASES = [
     (c_missing_folder, "input folder does not exist", 2, r"nowhere: is neither a frame-measurement folder"),
@@ -326,17 +509,68 @@ CASES = [
     (c_report_wrong_schema, "report of JSON of another schema", 2, r"does not follow the orthoap result schema"),
     (c_unknown_command, "unknown sub-command", 2, r"invalid choice: 'adjustify'"),
     (c_not_converged, "iteration limit reached", 1, r"QA failed: adjustment did not converge"),
-]
+    (c_gcp_unknown_crs, "gcp_list.txt: unknown CRS in the header", 2,
+     r"gcp_list.txt, line 1: 'EPSG:999999' is not a coordinate reference system"),
+    (c_gcp_vertical_crs, "gcp_list.txt: vertical-only CRS", 2, r"line 1: 'EPSG:5703' .*cannot be converted to WGS84"),
+    (c_gcp_wrong_crs, "gcp_list.txt: UTM coordinates under a geographic CRS", 2,
+     r"gcp_list.txt, line 2: coordinates .* are outside the domain of WGS 84 \(a geographic CRS takes longitude"),
+    (c_gcp_text_coordinate, "gcp_list.txt: non-numeric coordinate", 2,
+     r"gcp_list.txt, line 2: column 2: expected a number, got '5199991,5'"),
+    (c_gcp_too_few_fields, "gcp_list.txt: mark line with too few fields", 2,
+     r"gcp_list.txt, line 2: expected 'geo_x geo_y geo_z im_x im_y image_name \[gcp_name\]', got 5"),
+    (c_gcp_name_two_coordinates, "gcp_list.txt: one GCP name, two coordinates", 2,
+     r"gcp_list.txt, line \d+: target 'gcp\d+' has coordinates .* one target must have one set of coordinates"),
+    (c_gcp_duplicate_mark, "gcp_list.txt: the same mark twice", 2,
+     r"gcp_list.txt, line \d+: target 'gcp\d+' is marked twice on image IMG_\d+.jpg \(first on line 2\)"),
+    (c_gcp_unregistered_image, "GCP mark on an image not in the model", 2,
+     r"gcp_list.txt, line 2: mark of target gcp\d+: image IMG_0099.JPG is not registered in the model; remove the "
+     r"line or pass --skip-bad-marks to leave such marks out"),
+    (c_gcp_outside_image, "GCP mark outside the image (u = width)", 2,
+     r"gcp_list.txt, line 2: mark of target gcp\d+ on image IMG_\d+.jpg at \(u, v\) = \(3000, .*\) px lies "
+     r"outside the image \(3000 × 2000 px.*--skip-bad-marks"),
+    (c_gcp_negative_v, "GCP mark outside the image (v < 0)", 2,
+     r"gcp_list.txt, line 3: mark of target gcp\d+ on image .* = \(.*, -0.5\) px lies outside the image"),
+    (c_gcp_skip_bad_marks, "mark on an unregistered image, --skip-bad-marks", 0,
+     r"gcp_list.txt, line 2: mark of gcp\d+ on IMG_0099.JPG left out \(image not registered; --skip-bad-marks\)"),
+    (c_csv_missing_column, "control CSV with a missing column", 2,
+     r"points.csv, line 3: expected 'name, X, Y, Z\[, sigma_xy\[, sigma_z\]\]', got 3 fields"),
+    (c_csv_duplicate_name, "control CSV: duplicate GCP name", 2,
+     r"points.csv, line 4: point 'A' is listed twice \(first on line 2\)"),
+    (c_csv_mark_not_finite, "marks CSV: NaN pixel coordinate", 2,
+     r"marks.csv, line 2: mark of 'A': u and v must be finite"),
+    (c_csv_broken_quote, "marks CSV: broken quoting", 2, r"marks.csv, line 2: not valid CSV"),
+    (c_cameras_bin_truncated, "truncated cameras.bin (pycolmap reads garbage)", 2,
+     r"cameras.bin: ends inside camera record 1 \(byte 32 of 40\); the file is truncated or corrupt"),
+    (c_images_bin_truncated, "images.bin cut inside a name (pycolmap hangs)", 2,
+     r"images.bin: ends inside image record 10 \(byte \d+ of \d+\); the file is truncated"),
+    (c_points3d_bin_flipped, "points3D.bin with a flipped bit in a track length", 2,
+     r"points3D.bin: point3D 1: claims a track of \d+ at byte 51, but only \d+ bytes follow"),
+    (c_images_txt_garbage, "images.txt: garbage line", 2,
+     r"images.txt, line 5: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', got 6 fields"),
+    (c_images_txt_nan_pose, "images.txt: NaN in a pose", 2, r"images.txt, line 5: image 1: NaN or inf in the pose"),
+    (c_points3d_txt_unknown_image, "points3D.txt: track names an unknown image", 2,
+     r"points3D.txt, line 4: point3D \d+: image 999 of its track is not in images.txt"),
+    (c_model_mixed_formats, "COLMAP model mixing .bin and .txt", 2,
+     r"holds .*: cameras, images and points3D must all be .bin or all .txt"),
+]  # fmt: skip
 
 
 def run_case(builder, tmp: Path) -> tuple[int, str]:
+    """(exit code, the message: the last error or QA line, else the first 'left out' warning, else the last line)."""
     argv = builder(tmp)
     out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(["-q", *argv])
+    log = logging.StreamHandler(err)  # the CLI's own handler is bound to the first case's stderr
+    logging.getLogger("orthoap").addHandler(log)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(["-q", *argv])
+    finally:
+        logging.getLogger("orthoap").removeHandler(log)
     text = (err.getvalue() + out.getvalue()).replace(str(tmp), "<tmp>")
-    lines = [ln for ln in text.splitlines() if "error" in ln or "QA failed" in ln] or text.splitlines()[-1:]
-    return code, (lines[-1] if lines else "")
+    rows = text.splitlines()
+    errors = [ln for ln in rows if ": error: " in ln or "QA failed" in ln]
+    warnings = [ln for ln in rows if "left out" in ln]
+    return code, (errors[-1] if errors else warnings[0] if warnings else rows[-1] if rows else "")
 
 
 @pytest.mark.parametrize("builder,what,code,pattern", CASES, ids=[c[0].__name__[2:] for c in CASES])
@@ -346,8 +580,8 @@ def test_bad_input(builder, what, code, pattern, tmp_path):
     assert re.search(pattern, message), message
 
 
-def test_at_least_30_kinds():
-    assert len(CASES) >= 30
+def test_at_least_45_kinds():
+    assert len(CASES) >= 45
 
 
 def test_not_converged_json_says_so(tmp_path):
@@ -367,6 +601,12 @@ def render_table(tmp_root: Path) -> str:
     rows = ["# What orthoap does with bad input", "",
             "Generated by `python tests/test_robustness.py` from the cases of `tests/test_robustness.py`;",
             "each row is a test. Exit codes: 0 success, 1 QA failed or not converged, 2 bad input, 130 interrupted.",
+            "",
+            "COLMAP models are checked in Python before pycolmap reads them (pycolmap hangs on some truncated",
+            "binaries and reads others as garbage). A ground-control mark on an image the model does not hold, or",
+            "outside its image (0 ≤ u < width, 0 ≤ v < height, COLMAP pixels), is refused; `--skip-bad-marks` leaves",
+            "such marks out with a warning instead. Marks far from their triangulated target are flagged and left",
+            "out (gross-error handling), never refused. The readers are also fuzzed: `tests/test_fuzz_readers.py`.",
             "", "| # | input tried | exit code | message |", "|---|---|---|---|"]  # fmt: skip
     for i, (builder, what, _, _) in enumerate(CASES, start=1):
         tmp = tmp_root / f"case{i}"

@@ -6,6 +6,13 @@ georeferenced (``orthoap.adapters.georef``): the block is then in a local ENU
 frame in metres with weighted control and check points. Without ``--gcp`` the
 block stays in COLMAP's frame, and its datum is held by priors on every
 projection centre at COLMAP's position (σ ``--pc-sigma``, model units).
+
+Bad marks. A control mark on an image the model does not hold, or outside its
+image (COLMAP pixels: 0 ≤ u < width, 0 ≤ v < height), stops the run with exit
+code 2 and names the line: it is a typo or a mark meant for another model.
+``--skip-bad-marks`` leaves such marks out instead, with a warning each. Marks
+far from their triangulated target (``--mark-tol``) are always only flagged
+and left out: that is gross-error handling, not bad input.
 """
 
 from __future__ import annotations
@@ -43,6 +50,12 @@ def add_input_arguments(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--mark-sigma", type=float, default=1.0, help="σ of a control mark, px (default 1)")
     g.add_argument("--mark-tol", type=float, default=10.0, help="marks farther from their target are left out, px")
+    g.add_argument(
+        "--skip-bad-marks",
+        action="store_true",
+        help="leave out (with a warning) control marks on images not registered in the model or outside the "
+        "image; by default such a mark is an input error (exit code 2) naming its line",
+    )
     g.add_argument("--tie-sigma", type=float, default=0.5, help="σ of a COLMAP tie-point coordinate, px (default 0.5)")
     g.add_argument(
         "--height-prior-sigma",
@@ -100,6 +113,7 @@ def georef_options(args: argparse.Namespace):
         check_fraction=args.check_fraction,
         check_seed=args.check_seed,
         max_points=args.max_points,
+        skip_bad_marks=bool(getattr(args, "skip_bad_marks", False)),
     )
 
 
