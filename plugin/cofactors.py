@@ -7,8 +7,8 @@ image, every image pair that shares a point and every camera-wide (IO/AP) row
 that S couples. That is all the precision output needs (σ of every
 orientation, AP and point, AP correlations); full rows and products Qcc·y come
 from solves with the factor. Cost: about one factorisation (19 212 unknowns,
-3200 images: 1.8 s against 77-92 s for the dense inverse), memory nnz(L)
-instead of n².
+3200 images: 1.8 s for the recursion, where the dense inverse took 77-92 s),
+memory nnz(L) instead of n² (5.3 million entries against 369 million).
 
 Both answer the same questions: ``diagonal()``, ``image_blocks(ia, ib)``,
 ``rows(idx)``, ``dot(y)``; ``dense()`` builds the full matrix (expensive for
