@@ -65,7 +65,6 @@ __all__ = [
 DENSE_MAX = 2500
 DENSE_INVERSE_MAX = 8000  # dense LAPACK inverse up to here (tested to 12 000; crashed at 16 500, see spd_inverse)
 _CHUNK = 1 << 15  # rows per chunk of the per-observation / per-pair products (bounds the temporaries)
-_THREADS = int(os.environ.get("ORTHOAP_THREADS", "2") or 2)  # threads of the per-row sums (1: none)
 _BLAS_SERIAL = 1 << 18  # m·n·k of one BLAS call kept below OpenBLAS's threading threshold (see ``tdot``)
 
 
@@ -675,17 +674,6 @@ def seg_outer(X: np.ndarray, Y: np.ndarray, seg: np.ndarray, n_seg: int) -> np.n
     return (E.T @ np.ascontiguousarray(Y).reshape(c * R, b)).reshape(n_seg, a, b)
 
 
-def _both_rows(fn) -> None:
-    """fn(0) and fn(1) on two threads (numpy's and scipy's kernels release the GIL), or in turn on one core."""
-    if min(os.cpu_count() or 1, _THREADS) < 2:
-        fn(0)
-        fn(1)
-        return
-    with ThreadPoolExecutor(2) as pool:
-        for f in [pool.submit(fn, 0), pool.submit(fn, 1)]:
-            f.result()
-
-
 class BlockSchur:
     """Weighted normal equations of one state in blocks, and the damped reduced system.
 
@@ -714,7 +702,7 @@ class BlockSchur:
         ugg = [np.zeros((len(c), len(c))) for c in cols]
         gcg = [np.zeros(len(c)) for c in cols]
 
-        def row_sums(row: int) -> None:  # the x rows and the y rows are independent: one thread each
+        def row_sums(row: int) -> None:  # the x rows, then the y rows (two threads gained nothing measurable)
             for sl, ui, ii, up, ip in st.obs_chunks():
                 jr = (cams[0].jx if row == 0 else cams[0].jy)[sl] if one else self._camera_rows(sl, k)[:, row]
                 Br = np.ascontiguousarray(B[sl, row : row + 1])  # (c, 1, 3)
@@ -729,7 +717,8 @@ class BlockSchur:
                 if n and row == 0:
                     self.WeT[sl] = np.matmul(_t(B[sl]), A[sl])
 
-        _both_rows(row_sums)
+        row_sums(0)
+        row_sums(1)
         gcg_full = np.zeros(g)
         for row in (0, 1):
             self.Ugg[np.ix_(cols[row], cols[row])] += ugg[row]
