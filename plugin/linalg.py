@@ -867,26 +867,23 @@ class BlockSchur:
                 blocks[st.diag_block[:, None], d, d] += lam * self.Uee[:, d, d]
             YT = self._yt(Vinv)
             self._pair_sums(YT, blocks)
-            # W_e V⁻¹ gp and W_e V⁻¹ W_g: one sparse × dense product, in column pieces
+            del YT  # before the V⁻¹ W_g pieces: the peak memory is the larger of the two, not their sum
             we = self.we_sparse()
-            z = np.empty((len(self.gp), 3, 1 + g))
-            z[:, :, 0] = u[:, :, 0]
-            for a in range(0, len(self.Wg), _CHUNK // 4):
-                z[a : a + _CHUNK // 4, :, 1:] = np.matmul(Vinv[a : a + _CHUNK // 4], self.Wg[a : a + _CHUNK // 4])
-            z = z.reshape(-1, 1 + g)
-            t = (we @ z).reshape(n, 6, 1 + g)
-            rhs_e -= t[:, :, 0]
-            seg -= t[:, :, 1:]
+            rhs_e -= (we @ u.reshape(-1)).reshape(n, 6)  # W_e V⁻¹ gp
         Sgg = self.Ugg.copy()
         rhs_g = self.gc[6 * n :].copy()
         if g:
             if lam > 0:
                 Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
-            if n:
-                Sgg -= tdot(self.Wg.reshape(-1, g), z[:, 1:])
-            else:
-                Sgg -= tdot(self.Wg.reshape(-1, g), np.matmul(Vinv, self.Wg).reshape(-1, g))
             rhs_g -= tdot(self.Wg.reshape(-1, g), u.ravel())
+            # W_e V⁻¹ W_g (one sparse × dense product) and W_g V⁻¹ W_g, in pieces of columns of W_g
+            step = max(1, min(g, (1 << 23) // max(3 * len(self.Wg), 1)))  # pieces of at most 64 MB
+            for c0 in range(0, g, step):
+                cs = slice(c0, min(g, c0 + step))
+                zc = np.matmul(Vinv, self.Wg[:, :, cs]).reshape(-1, cs.stop - c0)  # V⁻¹ W_g (3m, c)
+                Sgg[:, cs] -= tdot(self.Wg.reshape(-1, g), zc)
+                if n:
+                    seg[:, :, cs] -= (we @ zc).reshape(n, 6, -1)
         src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
         return S, np.concatenate([rhs_e.ravel(), rhs_g])
