@@ -910,7 +910,14 @@ class BlockSchur:
 
     # ---------------------------------------------------------------- covariance
 
-    def point_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray:
+    def _block_cofactors(self, Q) -> tuple[np.ndarray, np.ndarray]:
+        """(Q[i, j] for every image-pair block (i, j) of S (nb, 6, 6), the block of every observation pair)."""
+        st = self.st
+        if "pair_block" not in st.extra:
+            st.extra["pair_block"] = np.repeat(np.arange(len(st.block_row)), np.diff(st.pair_block_starts))
+        return Q.image_blocks(st.block_row, st.block_col), st.extra["pair_block"]
+
+    def point_cofactors(self, Vinv: np.ndarray, Q, blocks=None) -> np.ndarray:
         """Q_pp = V⁻¹ + V⁻¹ W_pᵀ Qcc W_p V⁻¹ per point (m, 3, 3), from the Qcc blocks the point touches.
 
         ``Q``: a ``cofactors`` object (image-pair blocks, rows of the camera-wide unknowns).
@@ -924,7 +931,7 @@ class BlockSchur:
         Qg = Q.rows(np.arange(6 * n, 6 * n + g)) if g else None  # (g, 6n + g)
         if n:
             YT = self._yt(Vinv)  # (k, 3, 6)
-            self._pair_cofactors(YT, Q, out)
+            self._pair_cofactors(YT, self._block_cofactors(Q) if blocks is None else blocks, out)
             if g:
                 t = np.matmul(self._yqeg(Vinv, Qg), Yg)  # Σ_o Y_o Q[i_o, g] Y_g,pᵀ per point
                 out += t + _t(t)
@@ -939,17 +946,18 @@ class BlockSchur:
         weq = (self.we_sparse().T @ np.ascontiguousarray(Qg[:, : 6 * n].T)).reshape(-1, 3, g)
         return np.matmul(Vinv, weq)
 
-    def _pair_cofactors(self, YT: np.ndarray, Q, out: np.ndarray) -> None:
+    def _pair_cofactors(self, YT: np.ndarray, blocks, out: np.ndarray) -> None:
         """out += Σ over observation pairs of a point of Y_aᵀ Q[i_a, i_b] Y_b (+ its transpose when i_a < i_b)."""
         st = self.st
         oi = st.obs_image
         if "pair_point_order" not in st.extra:
             st.extra["pair_point_order"] = _groups(st.obs_point[st.pair_a], st.n_pt)
         order, starts = st.extra["pair_point_order"]
+        Qb, pair_block = blocks
         for q, loc, sg in _chunks(order, starts, _CHUNK // 4):
             a, b = st.pair_a[q], st.pair_b[q]
             ia, ib = oi[a], oi[b]
-            Qab = Q.image_blocks(ia, ib)
+            Qab = Qb[pair_block[q]]
             h = np.matmul(Qab, _t(YT[b]))  # (c, 6, 3)
             t = np.matmul(YT[a], h)  # (c, 3, 3)
             off = ia < ib
@@ -967,7 +975,8 @@ class BlockSchur:
         st = self.st
         n, g, k, m = (st.n_img if st.eo else 0), st.n_glob, len(self.B), st.n_pt
         oi, op, B = st.obs_image, st.obs_point, self.B
-        Qpp = self.point_cofactors(Vinv, Q)
+        blocks = self._block_cofactors(Q) if n else None
+        Qpp = self.point_cofactors(Vinv, Q, blocks)
         Yg = np.matmul(_t(self.Wg), Vinv) if g else None  # (m, g, 3)
         Qg = Q.rows(np.arange(6 * n, 6 * n + g)) if g else None  # (g, 6n + g)
         Qeg = np.ascontiguousarray(Qg[:, : 6 * n].T).reshape(n, 6, g) if g and n else None
@@ -980,10 +989,11 @@ class BlockSchur:
             if "pair_point_order" not in st.extra:
                 st.extra["pair_point_order"] = _groups(st.obs_point[st.pair_a], st.n_pt)
             order, starts = st.extra["pair_point_order"]
+            Qb, pair_block = blocks
             for q, _, _ in _chunks(order, starts, _CHUNK // 4):
                 a, b = st.pair_a[q], st.pair_b[q]
                 ia, ib = oi[a], oi[b]
-                Qab = Q.image_blocks(ia, ib)
+                Qab = Qb[pair_block[q]]
                 t = np.matmul(A[a], np.matmul(Qab, _t(YT[b])))  # (c, 2, 3) for o = a
                 off = ia < ib  # the pair (b, a) is not listed: its term for o = b
                 tb = np.matmul(A[b[off]], np.matmul(_t(Qab[off]), _t(YT[a[off]])))
