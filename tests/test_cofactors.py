@@ -139,6 +139,6 @@ def test_block_residual_cofactors_equal_the_generic_ones(aps, interior, control)
     assert res.normal.parts is not None
     fast = residual_cofactors(res)
     ref = _residual_cofactors_generic(res)
-    np.testing.assert_allclose(fast, ref, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(fast, ref, rtol=1e-8, atol=1e-8)  # entries ≤ 1; IO + APs free: cancellation ~1e-9
     r = np.diagonal(fast, axis1=1, axis2=2)
     assert np.all((r > -1e-8) & (r < 1 + 1e-8))  # rounding: some x redundancies are ~1e-9 here
