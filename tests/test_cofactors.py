@@ -142,3 +142,20 @@ def test_block_residual_cofactors_equal_the_generic_ones(aps, interior, control)
     np.testing.assert_allclose(fast, ref, rtol=1e-8, atol=1e-8)  # entries ≤ 1; IO + APs free: cancellation ~1e-9
     r = np.diagonal(fast, axis1=1, axis2=2)
     assert np.all((r > -1e-8) & (r < 1 + 1e-8))  # rounding: some x redundancies are ~1e-9 here
+
+
+def test_two_cameras_block_residual_cofactors_and_point_covariances():
+    """Two cameras with their own AP sets (the generic Jacobian, dense camera rows packed by value)."""
+    import dataclasses
+
+    from orthoap.statistics import _residual_cofactors_generic, residual_cofactors
+
+    spec = SimulationSpec(strips=3, photos=6, grid="dense", points_per_image=40, side_overlap=0.3)
+    blk = with_ap_set(simulate_block(spec).block, "ebner12")
+    cams = [blk.cameras[0], dataclasses.replace(blk.cameras[0], name="cam2")]
+    blk = blk.replace(cameras=cams, image_camera=(np.arange(blk.n_images) % 2).astype(np.int64))
+    sel = adjust(blk, AdjustOptions(cofactors="selected", refine_interior=True))
+    dense = adjust(blk, AdjustOptions(cofactors="dense", refine_interior=True))
+    assert len(sel.normal.parts.cams) == 2
+    np.testing.assert_allclose(residual_cofactors(sel), _residual_cofactors_generic(dense), rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(sel.point_cov, dense.point_cov, rtol=1e-7, atol=1e-14)
