@@ -151,13 +151,23 @@ class _Normal:
     """Normal equations at one state (weighted, before damping)."""
 
     U: sp.csr_matrix
-    W: sp.csr_matrix
+    w: sp.csr_matrix | None  # W = JcᵀJp; None in the block-structured form until ``W`` is first used
     V: np.ndarray  # (n_pt, 3, 3)
     gc: np.ndarray  # -Jcᵀ r
     gp: np.ndarray  # (n_pt, 3)
     jc: object  # Jc as CSR, or a zero-argument function that builds it (on first use of ``Jc``)
     Jp: sp.csr_matrix
     cost: float
+
+    @property
+    def W(self) -> sp.csr_matrix:
+        if self.w is None and getattr(self, "parts", None) is not None:
+            self.w = self.parts.w_sparse()
+        return self.w
+
+    @W.setter
+    def W(self, value) -> None:
+        self.w = value
 
     @property
     def Jc(self) -> sp.csr_matrix:
@@ -207,7 +217,7 @@ def _normal(block: Block, lay: Layout, w) -> _Normal:
 
     Block-structured (``linalg.BlockSchur``, kept as ``ne.parts``) unless the
     block has very many camera-wide unknowns; then generic sparse products.
-    In the block-structured form ``W`` is built only at the end of ``adjust``.
+    In the block-structured form ``W`` is built only when first used (statistics).
     """
     prev = recall_normal(lay, w, block)
     if prev is not None:
@@ -461,9 +471,7 @@ def _checked_first_step(ne: _Normal, lay: Layout, opt: AdjustOptions):
 
 
 def _solution_normal(ne: _Normal) -> np.ndarray:
-    """Complete the normal equations at the solution (W of the block-structured form); returns V⁻¹."""
-    if ne.W is None:  # block-structured normal equations: W once, at the solution
-        ne.W = ne.parts.w_sparse()
+    """V⁻¹ of the normal equations at the solution (W of the block-structured form is built on first use)."""
     return inv3(ne.V)
 
 

@@ -932,12 +932,17 @@ class BlockSchur:
         if n:
             YT = self._yt(Vinv)  # (k, 3, 6)
             self._pair_cofactors(YT, self._block_cofactors(Q) if blocks is None else blocks, out)
-            if g:
-                t = np.matmul(self._yqeg(Vinv, Qg), Yg)  # Σ_o Y_o Q[i_o, g] Y_g,pᵀ per point
-                out += t + _t(t)
         if g:
+            # P Y_g + (P Y_g)ᵀ + Y_gᵀ Q_gg Y_g = M Y_g + (M Y_g)ᵀ with M = P + ½ (Q_gg Y_g)ᵀ,
+            # P = Σ_o Y_o Q[i_o, g] per point; Q_gg Y_g for all points as one product
+            m = len(Yg)
             Qgg = np.ascontiguousarray(Qg[:, 6 * n :])
-            out += np.matmul(_t(Yg), np.matmul(Qgg, Yg))
+            qy = (Qgg @ np.ascontiguousarray(Yg.transpose(1, 0, 2)).reshape(g, -1)).reshape(g, m, 3)
+            M = 0.5 * qy.transpose(1, 2, 0)  # (m, 3, g)
+            if n:
+                M += self._yqeg(Vinv, Qg)
+            t = np.matmul(M, Yg)
+            out += t + _t(t)
         return out
 
     def _yqeg(self, Vinv: np.ndarray, Qg: np.ndarray) -> np.ndarray:
