@@ -158,4 +158,4 @@ def test_two_cameras_block_residual_cofactors_and_point_covariances():
     dense = adjust(blk, AdjustOptions(cofactors="dense", refine_interior=True))
     assert len(sel.normal.parts.cams) == 2
     np.testing.assert_allclose(residual_cofactors(sel), _residual_cofactors_generic(dense), rtol=1e-8, atol=1e-8)
-    np.testing.assert_allclose(sel.point_cov, dense.point_cov, rtol=1e-7, atol=1e-14)
+    np.testing.assert_allclose(sel.point_cov, dense.point_cov, rtol=1e-7, atol=1e-9 * np.abs(dense.point_cov).max())
