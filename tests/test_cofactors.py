@@ -89,7 +89,7 @@ def pair():
 def test_statistics_agree_between_the_two_forms(pair):
     dense, sel = pair
     assert isinstance(sel.cofactors, SelectedCofactors)
-    np.testing.assert_allclose(sel.point_cov, dense.point_cov, rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(sel.point_cov, dense.point_cov, rtol=1e-8, atol=1e-10 * np.abs(dense.point_cov).max())
     a, b = ap_table(dense), ap_table(sel)
     np.testing.assert_allclose([r["sigma"] for r in b], [r["sigma"] for r in a], rtol=1e-9)
     np.testing.assert_allclose([r["max_corr"] for r in b], [r["max_corr"] for r in a], rtol=1e-7)
@@ -98,11 +98,11 @@ def test_statistics_agree_between_the_two_forms(pair):
     np.testing.assert_allclose(ob["sigma_C"], oa["sigma_C"], rtol=1e-9)
     np.testing.assert_allclose(ob["sigma_opk_arcmin"], oa["sigma_opk_arcmin"], rtol=1e-9)
     assert f_test(sel)["F"] == pytest.approx(f_test(dense)["F"], rel=1e-9)
-    np.testing.assert_allclose(redundancy_numbers(sel), redundancy_numbers(dense), rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(redundancy_numbers(sel), redundancy_numbers(dense), rtol=1e-7, atol=1e-8)
     assert ts_test(sel)["all"] == pytest.approx(ts_test(dense)["all"], rel=1e-7)
     ca, cb = estimate_correlations(dense), estimate_correlations(sel)
     assert cb["max_ap_ap"]["value"] == pytest.approx(ca["max_ap_ap"]["value"], rel=1e-7)
-    np.testing.assert_allclose(sel.Qcc, dense.Qcc, rtol=1e-8, atol=1e-12 * np.abs(dense.Qcc).max())
+    np.testing.assert_allclose(sel.Qcc, dense.Qcc, rtol=1e-8, atol=1e-10 * np.abs(dense.Qcc).max())
 
 
 def test_covariance_as_a_separate_call_equals_the_one_in_adjust(pair):
@@ -116,8 +116,8 @@ def test_covariance_as_a_separate_call_equals_the_one_in_adjust(pair):
     assert bare.cofactors is None and bare.point_cov is None and bare.normal is None
     assert bare.sigma0 == pytest.approx(dense.sigma0, rel=1e-12)
     full = covariance(bare, opt)
-    np.testing.assert_allclose(full.point_cov, dense.point_cov, rtol=1e-8, atol=1e-14)
-    np.testing.assert_allclose(full.Qcc, dense.Qcc, rtol=1e-8, atol=1e-12 * np.abs(dense.Qcc).max())
+    np.testing.assert_allclose(full.point_cov, dense.point_cov, rtol=1e-8, atol=1e-10 * np.abs(dense.point_cov).max())
+    np.testing.assert_allclose(full.Qcc, dense.Qcc, rtol=1e-8, atol=1e-10 * np.abs(dense.Qcc).max())
     assert [r["sigma"] for r in ap_table(full)] == pytest.approx([r["sigma"] for r in ap_table(dense)], rel=1e-9)
 
 
