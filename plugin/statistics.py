@@ -196,10 +196,17 @@ def residual_cofactors(res: AdjustmentResult, chunk: int = 4000) -> np.ndarray:
     ne = res.normal
     if ne is None or res.cofactors is None:
         raise OptionsError("residual cofactors need an adjustment run with covariance=True")
+    cached = getattr(ne, "qvv", None)  # the analysis asks three times (redundancy, w-tests, TS correction)
+    if cached is not None and cached[0] is res.cofactors:
+        return cached[1]
     bs = getattr(ne, "parts", None)
     if bs is not None:  # block-structured: from the Qcc blocks each observation touches
-        return np.eye(2) - bs.observation_cofactors(res.Vinv, res.cofactors)
-    return _residual_cofactors_generic(res, chunk)
+        q = np.eye(2) - bs.observation_cofactors(res.Vinv, res.cofactors)
+    else:
+        q = _residual_cofactors_generic(res, chunk)
+    q.setflags(write=False)
+    ne.qvv = (res.cofactors, q)
+    return q
 
 
 def _residual_cofactors_generic(res: AdjustmentResult, chunk: int = 4000) -> np.ndarray:
