@@ -429,8 +429,7 @@ def _rank_check_at(ne: _Normal, lay: Layout, opt: AdjustOptions):
         return None
     bs = getattr(ne, "parts", None)
     if bs is not None:
-        S, _ = bs.reduced(0.0, bs.vinv(0.0))
-        return S, rank_check(S, lay.names, opt.rank_tol, opt.solver, upper=True, cache=bs.st)
+        return _block_rank_check(bs, lay, opt)[:2]
     S = (ne.U - ne.W @ _block_inv_sparse(np.linalg.inv(ne.V)) @ ne.W.T).tocsc()
     return S, rank_check(S, lay.names, opt.rank_tol, opt.solver)
 
@@ -452,15 +451,20 @@ def _covariance(ne: _Normal, lay: Layout, opt: AdjustOptions, sigma0: float) -> 
     return Qcc, point_cov
 
 
+def _block_rank_check(bs: BlockSchur, lay: Layout, opt: AdjustOptions):
+    """(S, rank_check's factor-and-scale, rhs, V⁻¹) of the undamped block-structured reduced system."""
+    Vinv = bs.vinv(0.0)
+    S, rhs = bs.reduced(0.0, Vinv)
+    return S, rank_check(S, lay.names, opt.rank_tol, opt.solver, upper=True, cache=bs.st), rhs, Vinv
+
+
 def _checked_first_step(ne: _Normal, lay: Layout, opt: AdjustOptions):
     """Rank check of the undamped reduced matrix; returns the undamped step (δc, δp) from its factor, or None."""
     bs = getattr(ne, "parts", None)
     if bs is None or not lay.n:
         _rank_check_at(ne, lay, opt)
         return None
-    Vinv = bs.vinv(0.0)
-    S, rhs = bs.reduced(0.0, Vinv)
-    checked = rank_check(S, lay.names, opt.rank_tol, opt.solver, upper=True, cache=bs.st)
+    _, checked, rhs, Vinv = _block_rank_check(bs, lay, opt)
     if checked is None:
         return None
     f, s = checked  # f factors diag(s) S diag(s), unit diagonal

@@ -110,8 +110,9 @@ class SelectedCofactors:
         ia, ib = np.asarray(ia, np.int64), np.asarray(ib, np.int64)
         if ia.size == 0:
             return np.zeros((0, 6, 6))
-        pair, inv = np.unique(ia * (int(max(ia.max(), ib.max())) + 1) + ib, return_inverse=True)
-        ua, ub = np.divmod(pair, int(max(ia.max(), ib.max())) + 1)
+        base = int(max(ia.max(), ib.max())) + 1
+        pair, inv = np.unique(ia * base + ib, return_inverse=True)
+        ua, ub = np.divmod(pair, base)
         ra = offset + 6 * ua[:, None, None] + _D6[None, :, None]
         rb = offset + 6 * ub[:, None, None] + _D6[None, None, :]
         return self.take(ra, rb)[inv.ravel()]
@@ -130,11 +131,15 @@ class SelectedCofactors:
         return s * self.factor.solve(s * y)
 
     def dense(self) -> np.ndarray:
-        q = self.factor.inverse()
-        return q if self.scale is None else self.scale[:, None] * q * self.scale[None, :]
+        return _rescaled(self.factor.inverse(), self.scale)
 
 
 Cofactors = DenseCofactors | SelectedCofactors
+
+
+def _rescaled(q: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
+    """diag(s) q diag(s): the inverse of S from the inverse of the scaled matrix (q itself without a scale)."""
+    return q if scale is None else scale[:, None] * q * scale[None, :]
 
 
 def _ranges(starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
@@ -227,20 +232,19 @@ def cofactors(S, upper: bool = False, method: str = "auto", form: str = "auto", 
         return DenseCofactors(np.zeros((0, 0)))
     if form == "dense":
         if f is not None and (f.method == "dense" or n <= DENSE_INVERSE_MAX // 4):
-            return DenseCofactors(scale[:, None] * f.inverse() * scale[None, :])
+            return DenseCofactors(_rescaled(f.inverse(), scale))
         return DenseCofactors(spd_inverse(S, upper=upper, method=method if n > DENSE_INVERSE_MAX else "dense"))
     if f is None or f.method == "dense":
         f, scale = factor(S, "sparse" if method in ("auto", "dense") else method, upper), None
     lower = f.cholesky_csc()
     if lower is None:  # pragma: no cover - SuperLU pivoted off the diagonal
-        return DenseCofactors(f.inverse() if scale is None else scale[:, None] * f.inverse() * scale[None, :])
+        return DenseCofactors(_rescaled(f.inverse(), scale))
     L, perm = lower
     with serial_blas():
         try:
             z = selected_inverse(L.indptr, L.indices, L.data)
         except PatternError:  # pragma: no cover - a backend whose factor pattern is not closed
-            q = f.inverse()
-            return DenseCofactors(q if scale is None else scale[:, None] * q * scale[None, :])
+            return DenseCofactors(_rescaled(f.inverse(), scale))
     if scale is not None:
         cols = np.repeat(np.arange(n), np.diff(L.indptr))
         z *= scale[perm[L.indices]] * scale[perm[cols]]

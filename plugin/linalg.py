@@ -917,33 +917,58 @@ class BlockSchur:
             st.extra["pair_block"] = np.repeat(np.arange(len(st.block_row)), np.diff(st.pair_block_starts))
         return Q.image_blocks(st.block_row, st.block_col), st.extra["pair_block"]
 
-    def point_cofactors(self, Vinv: np.ndarray, Q, blocks=None) -> np.ndarray:
+    def _cofactor_parts(self, Vinv: np.ndarray, Q) -> dict:
+        """The pieces the point and observation cofactors share, computed once.
+
+        Y (k, 3, 6), the image-pair blocks, Y_g = W_gᵀ V⁻¹ (m, g, 3), the rows Q[g, :] (solves),
+        and P = Σ_o Y_o Q[i_o, g] per point (m, 3, g).
+        """
+        st = self.st
+        n, g = (st.n_img if st.eo else 0), st.n_glob
+        parts = {"YT": None, "blocks": None, "Yg": None, "Qg": None, "P": None}
+        if n:
+            parts["YT"], parts["blocks"] = self._yt(Vinv), self._block_cofactors(Q)
+        if g:
+            parts["Yg"] = np.matmul(_t(self.Wg), Vinv)
+            parts["Qg"] = Q.rows(np.arange(6 * n, 6 * n + g))
+            if n:
+                parts["P"] = self._yqeg(Vinv, parts["Qg"])
+        return parts
+
+    def point_cofactors(self, Vinv: np.ndarray, Q, parts: dict | None = None) -> np.ndarray:
         """Q_pp = V⁻¹ + V⁻¹ W_pᵀ Qcc W_p V⁻¹ per point (m, 3, 3), from the Qcc blocks the point touches.
 
-        ``Q``: a ``cofactors`` object (image-pair blocks, rows of the camera-wide unknowns).
+        ``Q``: a ``cofactors`` object (image-pair blocks, rows of the camera-wide unknowns);
+        ``parts``: ``_cofactor_parts`` when the caller has them.
         """
         st = self.st
         out = Vinv.copy()
         if Q.n == 0:
             return out
         n, g = (st.n_img if st.eo else 0), st.n_glob
-        Yg = np.matmul(_t(self.Wg), Vinv) if g else None  # (m, g, 3)
-        Qg = Q.rows(np.arange(6 * n, 6 * n + g)) if g else None  # (g, 6n + g)
+        parts = self._cofactor_parts(Vinv, Q) if parts is None else parts
         if n:
-            YT = self._yt(Vinv)  # (k, 3, 6)
-            self._pair_cofactors(YT, self._block_cofactors(Q) if blocks is None else blocks, out)
+            self._pair_cofactors(parts["YT"], parts["blocks"], out)
         if g:
             # P Y_g + (P Y_g)ᵀ + Y_gᵀ Q_gg Y_g = M Y_g + (M Y_g)ᵀ with M = P + ½ (Q_gg Y_g)ᵀ,
             # P = Σ_o Y_o Q[i_o, g] per point; Q_gg Y_g for all points as one product
+            Yg = parts["Yg"]
             m = len(Yg)
-            Qgg = np.ascontiguousarray(Qg[:, 6 * n :])
+            Qgg = np.ascontiguousarray(parts["Qg"][:, 6 * n :])
             qy = (Qgg @ np.ascontiguousarray(Yg.transpose(1, 0, 2)).reshape(g, -1)).reshape(g, m, 3)
             M = 0.5 * qy.transpose(1, 2, 0)  # (m, 3, g)
             if n:
-                M += self._yqeg(Vinv, Qg)
+                M += parts["P"]
             t = np.matmul(M, Yg)
             out += t + _t(t)
         return out
+
+    def _pairs_by_point(self) -> tuple[np.ndarray, np.ndarray]:
+        """The observation pairs in point order (order, starts), kept on the structure."""
+        st = self.st
+        if "pair_point_order" not in st.extra:
+            st.extra["pair_point_order"] = _groups(st.obs_point[st.pair_a], st.n_pt)
+        return st.extra["pair_point_order"]
 
     def _yqeg(self, Vinv: np.ndarray, Qg: np.ndarray) -> np.ndarray:
         """Σ over the observations of each point of Y_o Q[i_o, g] = V⁻¹ (W_eᵀ Q_eg)_p (m, 3, g): one sparse product."""
@@ -955,9 +980,7 @@ class BlockSchur:
         """out += Σ over observation pairs of a point of Y_aᵀ Q[i_a, i_b] Y_b (+ its transpose when i_a < i_b)."""
         st = self.st
         oi = st.obs_image
-        if "pair_point_order" not in st.extra:
-            st.extra["pair_point_order"] = _groups(st.obs_point[st.pair_a], st.n_pt)
-        order, starts = st.extra["pair_point_order"]
+        order, starts = self._pairs_by_point()
         Qb, pair_block = blocks
         for q, loc, sg in _chunks(order, starts, _CHUNK // 4):
             a, b = st.pair_a[q], st.pair_b[q]
@@ -980,21 +1003,17 @@ class BlockSchur:
         st = self.st
         n, g, k, m = (st.n_img if st.eo else 0), st.n_glob, len(self.B), st.n_pt
         oi, op, B = st.obs_image, st.obs_point, self.B
-        blocks = self._block_cofactors(Q) if n else None
-        Qpp = self.point_cofactors(Vinv, Q, blocks)
-        Yg = np.matmul(_t(self.Wg), Vinv) if g else None  # (m, g, 3)
-        Qg = Q.rows(np.arange(6 * n, 6 * n + g)) if g else None  # (g, 6n + g)
+        parts = self._cofactor_parts(Vinv, Q)
+        Qpp = self.point_cofactors(Vinv, Q, parts)
+        Yg, Qg = parts["Yg"], parts["Qg"]  # (m, g, 3), (g, 6n + g)
         Qeg = np.ascontiguousarray(Qg[:, : 6 * n].T).reshape(n, 6, g) if g and n else None
         Qgg = np.ascontiguousarray(Qg[:, 6 * n :]) if g else None
         acc = np.zeros((k, 2, 3))  # A_o Σ_b Q[i_o, i_b] Y_bᵀ
         Cg = None  # Q_gp (m, g, 3)
         if n:
-            YT = self._yt(Vinv)  # (k, 3, 6)
-            A = self.A
-            if "pair_point_order" not in st.extra:
-                st.extra["pair_point_order"] = _groups(st.obs_point[st.pair_a], st.n_pt)
-            order, starts = st.extra["pair_point_order"]
-            Qb, pair_block = blocks
+            YT, A = parts["YT"], self.A  # (k, 3, 6)
+            order, starts = self._pairs_by_point()
+            Qb, pair_block = parts["blocks"]
             for q, _, _ in _chunks(order, starts, _CHUNK // 4):
                 a, b = st.pair_a[q], st.pair_b[q]
                 ia, ib = oi[a], oi[b]
@@ -1006,7 +1025,7 @@ class BlockSchur:
                     u, loc = np.unique(idx, return_inverse=True)
                     acc[u] += seg_outer(np.ones((len(idx), 1, 1)), val.reshape(-1, 1, 6), loc, len(u)).reshape(-1, 2, 3)
             if g:
-                Cg = -_t(self._yqeg(Vinv, Qg))  # −Σ_o Q[g, i_o] Y_oᵀ per point
+                Cg = -_t(parts["P"])  # −Σ_o Q[g, i_o] Y_oᵀ per point
         if g:
             Cg = (np.zeros((m, g, 3)) if Cg is None else Cg) - np.matmul(Qgg, Yg)
         Qdiag = Q.image_blocks(np.arange(n), np.arange(n)) if n else None
