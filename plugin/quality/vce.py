@@ -14,8 +14,9 @@ residuals v_i and redundancy share r_i = tr((Q_vv P)_ii):
 
     σ̂_i² = σ_i² · Σ (v_i / σ_i)² / r_i,      σ(σ̂_i) ≈ σ̂_i / √(2 r_i)
 
-The groups are re-weighted with σ_i ← σ̂_i and the block re-adjusted (from the previous solution)
-until every σ̂_i / σ_i is settled, or ``max_rounds`` rounds. Settled: within ``tolerance`` of 1, or
+The groups are re-weighted with σ_i ← σ̂_i and the block re-adjusted (from the previous solution:
+one Gauss-Newton step where that is linear enough, ``_one_step_round``) until every σ̂_i / σ_i is
+settled, or ``max_rounds`` rounds. Settled: within ``tolerance`` of 1, or
 within ``precision`` × σ(σ̂_i)/σ̂_i = precision / √(2 r_i) of 1, whichever is larger: a group of ten
 targets (r ≈ 15) knows its σ̂ only to 18 %, so iterating its factor to 1 % would buy nothing but
 rounds (each a re-adjustment), while the tie points (r ≈ 10⁵) settle at the 1 %. A group whose
@@ -31,7 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..model.block import Block
-from ..solve.adjustment import AdjustmentResult, AdjustOptions, adjust, covariance
+from ..solve.adjustment import AdjustmentResult, AdjustOptions, adjust, covariance, gauss_newton_step
 from ..solve.linalg import inv3
 from ..solve.normal_equations import NormalEquations, Workspace, build_normal_equations, observation_weights
 from ..solve.precision import Precision
@@ -309,38 +310,76 @@ def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws
     return res, est, qpp
 
 
+def _settled(opt: VCEOptions, est: dict) -> bool:
+    return all(opt.settled(np.sqrt(q / r), r) for q, r, _ in est.values() if r >= opt.min_redundancy and q > 0)
+
+
+def _factors(opt: VCEOptions, est: dict) -> dict:
+    return {g: float(np.sqrt(q / r)) for g, (q, r, _) in est.items() if r >= opt.min_redundancy and q > 0}
+
+
+def _one_step_round(current: Block, masks: dict, aopt: AdjustOptions):
+    """(res, estimates, Q_pp of the control points) of a round that takes one Gauss-Newton step, or None.
+
+    A re-weighting round starts at the previous solution, where the re-weighted problem is nearly
+    linear: one undamped step, with the redundancy shares from the normal equations it was computed
+    from (the design matrix of the state one step back: the same to first order), the residuals
+    after it. None (a full re-adjustment instead) where the step is refused, where the cost fell by
+    more than 10 % off the linear model's prediction (the problem is not linear over the step), and
+    with camera priors (their shares need every image's cofactors).
+    """
+    if current.prior_image.size:
+        return None
+    step = gauss_newton_step(current, replace(aopt, covariance=False))
+    if step is None or step.solve is None or abs(step.gain - 1.0) > 0.1:
+        return None
+    res = step.result
+    est, qpp = light_group_estimates(res, masks, step.normal, step.Vinv, step.solve)
+    return None if est is None else (res, est, qpp)
+
+
 def estimate_variance_components(
     block: Block, adjust_options: AdjustOptions | None = None, options: VCEOptions | None = None
 ) -> VarianceComponents:
-    """Iterated VCE (module docstring). The first adjustment uses the stated σ; each round warm-starts."""
+    """Iterated VCE (module docstring). The first adjustment uses the stated σ; each round warm-starts.
+
+    Rounds after the first re-weight and start from the previous solution. Each takes one
+    Gauss-Newton step (``_one_step_round``) where the problem is linear over it, else it is a full
+    re-adjustment. Once the factors settle after a one-step round, a full adjustment at the same
+    weights ends the estimation (its own estimates must be settled too): the result is always a
+    converged adjustment, with covariance.
+    """
     aopt = replace(adjust_options or AdjustOptions(), covariance=True)
     opt = options or VCEOptions()
     opt.check()
     masks = group_masks(block)
     sigma0 = {g: _median_sigma(block, masks, g) for g in masks}
     rounds = []
-    current = block
-    first = res = None
+    first = None
     converged = False
-    est: dict = {}
     ws = Workspace()
+    current = block
+    one_step = None  # the previous round's (res, est, qpp) when it was a one-step round
+    polish = False  # the factors settled after a one-step round: this round is expected to be the last
     for k in range(1, opt.max_rounds + 1):
-        # the covariance of the whole block only for the round that turns out to be the last
-        res = adjust(current, replace(aopt, covariance=False))
-        res, est, qpp = _round_estimates(res, masks, aopt, ws)
-        last = k == opt.max_rounds or all(
-            opt.settled(np.sqrt(q / r), r) for q, r, _ in est.values() if r >= opt.min_redundancy and q > 0
-        )
-        if last:
-            if res.cofactors is None:
-                res = covariance(res, aopt)
+        final = k == opt.max_rounds
+        full = one_step is None or final  # a converged (or stopped) adjustment, not one step
+        if not full:
+            res, est, qpp = one_step
+        elif polish or final:  # expected to be the last round: its covariance straight away
+            res, qpp = adjust(current, aopt), None
+            est = group_estimates(res, masks)
+        else:
+            # the covariance of the whole block only for the round that turns out to be the last
+            res = adjust(current, replace(aopt, covariance=False))
+            res, est, qpp = _round_estimates(res, masks, aopt, ws)
+        settled = _settled(opt, est)
+        if full and (settled or final) and res.cofactors is None:
+            res = covariance(res, aopt)
             est = group_estimates(res, masks)  # every observation's redundancy number (the analysis re-uses them)
         if first is None:  # the control-fit test reads the first round's control-point covariances
-            first = res if last or qpp is None else _with_control_covariance(res, qpp)
-        factors = {}
-        for g, (q, r, _) in est.items():
-            if r >= opt.min_redundancy and q > 0:
-                factors[g] = float(np.sqrt(q / r))
+            first = res if res.cofactors is not None or qpp is None else _with_control_covariance(res, qpp)
+        factors = _factors(opt, est)
         rounds.append({"round": k, "iterations": res.iterations, "success": res.success, "factors": dict(factors)})
         log.info(
             "variance components, round %d (%d iterations): %s",
@@ -348,15 +387,20 @@ def estimate_variance_components(
             res.iterations,
             ", ".join(f"{g} σ̂/σ {f:.3g}" for g, f in factors.items()),
         )
-        if all(opt.settled(f, est[g][1]) for g, f in factors.items()):
-            converged = True
+        settled = all(opt.settled(f, est[g][1]) for g, f in factors.items())
+        if full and (settled or final):
+            converged = settled
             break
-        if k == opt.max_rounds:
-            break
+        one_step, polish = None, settled
+        if settled:  # settled after a one-step round: a full adjustment at these weights (the next round)
+            current = res.block
+            continue
         # re-weight and start from this solution; the input's σ stay with ``first``
         current = _rescale(res.block, masks, factors).replace(
             obs_xy=block.obs_xy, control_xyz=block.control_xyz, prior_xyz=block.prior_xyz
         )
+        if k + 1 < opt.max_rounds:
+            one_step = _one_step_round(current, masks, aopt)
     groups = []
     for g in masks:
         q, r, n = est[g]

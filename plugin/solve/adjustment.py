@@ -44,7 +44,17 @@ from .normal_equations import (
 from .precision import Precision, estimate_precision
 from .step import apply_pose_step
 
-__all__ = ["AdjustOptions", "AdjustmentResult", "Layout", "adjust", "covariance", "linearise", "TERMINATION_MESSAGES"]
+__all__ = [
+    "AdjustOptions",
+    "AdjustmentResult",
+    "GaussNewtonStep",
+    "Layout",
+    "adjust",
+    "covariance",
+    "gauss_newton_step",
+    "linearise",
+    "TERMINATION_MESSAGES",
+]
 
 log = logging.getLogger("orthoap")
 
@@ -177,22 +187,7 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
     """
     t0 = time.perf_counter()
     opt = options or AdjustOptions()
-    if not isinstance(block, Block):
-        raise OptionsError(f"adjust() takes a Block, got {type(block).__name__}")
-    opt.check()
-    block.check()
-    if block.n_obs == 0:
-        raise OptionsError("the block has no image observations")
-    check_datum(block, opt.refine_exterior, opt.refine_points)
-    layout = make_layout(block, opt)
-    if block.control_point.size:
-        # Constant (σ = 0) control coordinates start, and stay, at their given values.
-        X0 = block.X.copy()
-        fix = block.control_sigma == 0
-        X0[block.control_point] = np.where(fix, block.control_xyz, X0[block.control_point])
-        block = block.replace(X=X0)
-    sigma_ref = float(np.median(block.obs_sigma))
-    w = observation_weights(block, sigma_ref)
+    block, layout, sigma_ref, w = _prepare(block, opt)
     ws = Workspace()
     normal = build_normal_equations(block, layout, w, ws)
     # The rank check runs on the undamped reduced matrix of the start values (and again for the
@@ -267,12 +262,37 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         if status:
             break
     sigma0 = float(np.sqrt(cost / red)) if red > 0 else float("nan")
-    v = predict(state).xy - block.obs_xy
     precision = None
     if opt.covariance:
         precision = estimate_precision(normal, layout, opt, sigma0, state.point_ids)
     elif normal is not None:  # not converged: the normal equations of the last state, not inverted
         precision = Precision(layout, sigma0, normal, Vinv=inv3(normal.V), point_ids=state.point_ids)
+    return _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0)
+
+
+def _prepare(block: Block, opt: AdjustOptions) -> tuple[Block, Layout, float, Weights]:
+    """The checked block (constant control at its given values), its layout, σ_ref and weights."""
+    if not isinstance(block, Block):
+        raise OptionsError(f"adjust() takes a Block, got {type(block).__name__}")
+    opt.check()
+    block.check()
+    if block.n_obs == 0:
+        raise OptionsError("the block has no image observations")
+    check_datum(block, opt.refine_exterior, opt.refine_points)
+    layout = make_layout(block, opt)
+    if block.control_point.size:
+        # Constant (σ = 0) control coordinates start, and stay, at their given values.
+        X0 = block.X.copy()
+        fix = block.control_sigma == 0
+        X0[block.control_point] = np.where(fix, block.control_xyz, X0[block.control_point])
+        block = block.replace(X=X0)
+    sigma_ref = float(np.median(block.obs_sigma))
+    return block, layout, sigma_ref, observation_weights(block, sigma_ref)
+
+
+def _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0):
+    """The ``AdjustmentResult`` of ``state`` (the adjusted ``block``)."""
+    v = predict(state).xy - block.obs_xy
     ctl = state.X[block.control_point] - block.control_xyz if block.control_point.size else np.zeros((0, 3))
     return AdjustmentResult(
         block=state,
@@ -282,7 +302,7 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         iterations=it,
         sigma0=sigma0,
         sigma_ref=sigma_ref,
-        redundancy=int(red),
+        redundancy=int(n_obs - n_unk),
         n_observations=int(n_obs),
         n_unknowns=int(n_unk),
         residuals=v,
@@ -296,6 +316,63 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         solver=choose(layout.n, opt.solver),
         options=opt,
     )
+
+
+@dataclass(frozen=True)
+class GaussNewtonStep:
+    """One undamped Gauss-Newton step from a state, and what it was computed from.
+
+    result : the state after the step (status 0: one iteration, not a converged adjustment); its
+        ``precision`` is None
+    normal : the normal equations of the state the step started from; Vinv their V⁻¹ (undamped)
+    solve : Z ↦ S⁻¹ Z with the undamped reduced matrix S of ``normal`` (None without reduced unknowns)
+    gain : the actual cost reduction over the linear model's δᵀg (1 where the problem is linear
+        over the step)
+    """
+
+    result: AdjustmentResult
+    normal: object
+    Vinv: np.ndarray
+    solve: object
+    gain: float
+
+
+def gauss_newton_step(block: Block, options: AdjustOptions | None = None) -> GaussNewtonStep | None:
+    """One undamped step from ``block``'s state (a warm start, for example a re-weighted solution).
+
+    None when the step does not reduce the cost or the reduced matrix cannot be factorised: the
+    caller then runs ``adjust``. No rank check: the caller has adjusted a block of the same
+    observations with positive weights, whose normal matrix has the same null space.
+    """
+    t0 = time.perf_counter()
+    opt = options or AdjustOptions()
+    block, layout, sigma_ref, w = _prepare(block, opt)
+    normal = build_normal_equations(block, layout, w)
+    Vinv = normal.vinv(0.0)
+    solve = None
+    dc = np.zeros(0)
+    try:
+        if layout.n:
+            S, rhs = normal.reduced(0.0, Vinv)
+            solve = normal.factor(S, opt.solver).solve
+            dc = solve(rhs)
+    except RankDeficientError:
+        return None
+    dp = normal.back(dc, Vinv) if layout.n else np.einsum("pab,pb->pa", Vinv, normal.gp)
+    trial = _apply(block, layout, dc, dp)
+    new_cost, _ = weighted_cost(trial, w)
+    pred = float(dc @ normal.gc) + float(np.sum(dp * normal.gp))
+    if not (np.isfinite(new_cost) and new_cost <= normal.cost):
+        return None
+    gain = (normal.cost - new_cost) / pred if pred > 0 else 1.0
+    n_obs = _observation_count(block, layout, w)
+    n_unk = layout.n + int(layout.free_point.sum())
+    red = n_obs - n_unk
+    sigma0 = float(np.sqrt(new_cost / red)) if red > 0 else float("nan")
+    rel = (normal.cost - new_cost) / max(normal.cost, 1e-300)
+    history = [{"iteration": 1, "sigma0": sigma0, "cost": new_cost, "damping": 0.0, "relative_cost_change": rel}]
+    res = _result(block, trial, opt, layout, 0, 1, sigma0, sigma_ref, n_obs, n_unk, None, history, t0)
+    return GaussNewtonStep(res, normal, Vinv, solve, float(gain))
 
 
 @dataclass(frozen=True)
