@@ -214,3 +214,59 @@ def test_drone_defaults_vce_loo_and_selection(tmp_path):
     reasons = {r["name"]: r["reason"] for r in dt["selection"]["kept_reasons"]}
     assert all("relevant on the ground" in r for r in reasons.values())
     assert len(dt["selection"]["dropped"]) == 10 and all(x["reason"] for x in dt["selection"]["dropped"])
+
+
+def _full_round_vce(block, rounds: int = 12) -> dict:
+    """The reference: every round a full re-adjustment with every observation's redundancy numbers."""
+    from orthoap.quality.vce import VCEOptions, _rescale, group_estimates, group_masks
+
+    opt = VCEOptions()
+    masks = group_masks(block)
+    current = block
+    for _ in range(rounds):
+        res = adjust(current)
+        est = group_estimates(res, masks)
+        f = {g: np.sqrt(q / r) for g, (q, r, _) in est.items() if r >= opt.min_redundancy and q > 0}
+        if all(abs(v - 1.0) < 1e-4 for v in f.values()):
+            break
+        current = _rescale(res.block, masks, f).replace(obs_xy=block.obs_xy, control_xyz=block.control_xyz)
+    assert all(abs(v - 1.0) < 1e-4 for v in f.values()), f
+    s = {
+        "tie points": res.block.obs_sigma[masks["tie points"]],
+        "control marks": res.block.obs_sigma[masks["control marks"]],
+    }
+    s.update({g: res.block.control_sigma[masks[g]] for g in ("control plan", "control height") if g in masks})
+    return {g: float(np.median(v)) for g, v in s.items()}
+
+
+def test_one_step_rounds_reach_the_fixed_point_of_full_rounds(drone):
+    """One-step re-weighting rounds end where full re-adjustments end: σ̂ within a tenth of σ(σ̂)."""
+    *_, block = drone
+    vc = estimate_variance_components(block)
+    assert vc.converged and vc.result.success and vc.result.cofactors is not None
+    assert any(r["iterations"] == 1 for r in vc.rounds[1:-1]), vc.rounds  # one-step rounds were taken
+    ref = _full_round_vce(block)
+    for g in vc.groups:
+        if g["estimated"]:
+            assert abs(g["sigma_hat"] - ref[g["group"]]) <= 0.1 * g["sigma_of_sigma_hat"], (g, ref)
+
+
+def test_gauss_newton_step_equals_a_re_adjustment_from_a_solution(drone):
+    """Re-weighted at a solution, one undamped step lands where the full adjustment does (within 0.05 σ)."""
+    from orthoap.solve.adjustment import gauss_newton_step
+
+    *_, block = drone
+    res = adjust(block)
+    marks = np.isin(block.obs_point, np.concatenate([block.control_point, block.check_point]))
+    s = block.obs_sigma.copy()
+    s[marks] *= 0.4
+    start = res.block.replace(obs_sigma=s, obs_xy=block.obs_xy)
+    full = adjust(start)
+    step = gauss_newton_step(start)
+    assert step is not None and abs(step.gain - 1.0) < 0.01, None if step is None else step.gain
+    sig = np.sqrt(np.einsum("pii->pi", full.point_cov))
+    free = sig > 0
+    moved = np.abs(full.block.X - res.block.X)[free] / sig[free]
+    assert moved.max() > 0.1  # the re-weighting moves the points: the comparison below is not trivial
+    assert np.max(np.abs(step.result.block.X - full.block.X)[free] / sig[free]) < 0.05
+    assert step.result.sigma0 == pytest.approx(full.sigma0, rel=1e-4)
