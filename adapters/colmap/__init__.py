@@ -16,12 +16,13 @@ from __future__ import annotations
 import cv2  # noqa: F401  (import before pycolmap: the other order crashed cv2.imwrite on PNG)
 
 from ..options import DEFAULT_DISTORTION, DISTORTION_MODES
+from .arrays import ModelArrays
 from .cameras import init_camera, source_cameras
 from .convert import block_from_reconstruction, export_point_ids, reconstruction_from_block
 from .fit import fit_colmap_camera
 from .flight import flight_geometry
 from .frames import D, frame_from_pixels, pixels_from_frame
-from .read import is_colmap_model, read_colmap, read_reconstruction
+from .read import is_colmap_model, read_colmap, read_model, read_reconstruction
 from .undistort import refuse_missing_images, undistort_images, undistortion_maps
 from .validate import check_model
 from .write import write_reconstruction
@@ -32,6 +33,8 @@ __all__ = [
     "is_colmap_model",
     "check_model",
     "read_reconstruction",
+    "read_model",
+    "ModelArrays",
     "read_colmap",
     "block_from_reconstruction",
     "flight_geometry",

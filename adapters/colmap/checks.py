@@ -12,6 +12,7 @@ line (text) or the object id / byte offset (binary).
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from functools import cache
@@ -53,17 +54,30 @@ class _Parsed:
     rigs: dict | None = None  # id -> (line, {(type, id)})
     frames: dict | None = None  # id -> (line, rig_id, [(type, sensor_id, data_id)])
     images: dict = field(default_factory=dict)  # id -> (line, camera_id, name, point3D ids (n,) uint64)
+    xy: dict = field(default_factory=dict)  # image id -> (n, 2) float keypoint pixels
     p_ids: np.ndarray = None  # (n,) uint64 point3D ids in file order
     p_lines: list | None = None  # text: line of each point
     p_len: np.ndarray = None  # (n,) track lengths
     p_track: np.ndarray = None  # (sum of lengths, 2) int64 (image_id, point2D_idx), point by point
+    p_xyz: np.ndarray = None  # (n, 3) float coordinates in file order
+    p_rgb: np.ndarray = None  # (n, 3) uint8 colours in file order
 
 
 def _err(msg: str, path: str, line: int | None = None) -> AdapterError:
     return AdapterError(msg, path, line)
 
 
+def _clearly_fine(v: tuple) -> bool:
+    """A finite pose whose quaternion norm is well inside the tolerance (the common case, without numpy)."""
+    if not all(math.isfinite(x) for x in v):
+        return False
+    s = max(abs(x) for x in v[:4])
+    return s > 0 and abs(s * math.sqrt(sum((x / s) ** 2 for x in v[:4])) - 1.0) < 0.5 * _QUAT_TOL
+
+
 def _check_pose(q, t, path: str, line: int | None, what: str) -> None:
+    if _clearly_fine((*q, *t)):  # any rounding difference to the numpy test below is far from the tolerance
+        return
     v = np.asarray(list(q) + list(t), float)
     if not np.all(np.isfinite(v)):
         raise _err(f"{what}: NaN or inf in the pose", path, line)

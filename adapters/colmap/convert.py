@@ -20,6 +20,7 @@ from orthoap.model.block import Block
 from orthoap.model.camera import Camera
 
 from ..options import DEFAULT_DISTORTION, DISTORTION_MODES
+from .arrays import ModelArrays, arrays_from_reconstruction
 from .cameras import _corrected_pixels, _pinhole_for, source_cameras
 from .flight import flight_geometry
 from .frames import (
@@ -39,50 +40,35 @@ def block_from_reconstruction(
     sigma_px: float = 0.5,
     base: float | None = None,
     source: str = "",
+    arrays: ModelArrays | None = None,
 ) -> Block:
     """A block (image units px, model units) holding every registered image, point and observation.
 
     ``sigma_px``: a-priori σ of the tie-point coordinates. ``base``: image base b
-    in px (default: from the block geometry, ``flight_geometry``).
+    in px (default: from the block geometry, ``flight_geometry``). ``arrays``: the
+    keypoints and points of ``rec`` as arrays (``read.read_model``, ``ModelArrays.transformed``),
+    which saves reading them object by object from pycolmap.
     """
     if distortion not in DISTORTION_MODES:
         raise OptionsError(f"distortion must be one of {DISTORTION_MODES}, got {distortion!r}")
     if not sigma_px > 0:
         raise OptionsError(f"the tie-point σ must be positive, got {sigma_px}")
-    img_ids = sorted(i for i in rec.reg_image_ids())
-    images = [rec.images[i] for i in img_ids]
+    img_ids = np.array(sorted(rec.reg_image_ids()), np.int64)
+    images = [rec.images[i] for i in img_ids.tolist()]
     cam_ids = sorted({im.camera_id for im in images})
     cam_index = {c: k for k, c in enumerate(cam_ids)}
-    pids = np.array(sorted(rec.point3D_ids()), dtype=np.int64)
-    X = np.array([rec.points3D[int(p)].xyz for p in pids]).reshape(-1, 3)
-    rgb = np.array([rec.points3D[int(p)].color for p in pids], dtype=np.uint8).reshape(-1, 3)
-    keypoints, oi, op, o2, xy_parts = [], [], [], [], []
-    for j, im in enumerate(images):
-        pts = im.points2D
-        uv = np.array([p.xy for p in pts], float).reshape(-1, 2)
-        p3 = np.array([p.point3D_id for p in pts], dtype=np.uint64)
-        keypoints.append(uv)
-        has = np.flatnonzero(p3 != np.uint64(pycolmap.INVALID_POINT3D_ID))
-        cam = rec.cameras[im.camera_id]
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # checked just below
-            xy = frame_from_pixels(cam, uv[has], distortion)
-        bad = np.flatnonzero(~np.isfinite(xy).all(axis=1))
-        if bad.size:
-            k = int(has[bad[0]])
-            raise AdapterError(
-                f"image {img_ids[j]} ({im.name}): point2D {k} at ({uv[k, 0]:.6g}, {uv[k, 1]:.6g}) px cannot be "
-                f"mapped through camera {im.camera_id} ({cam.model.name}, parameters "
-                f"{', '.join(f'{v:.6g}' for v in cam.params)}); the camera model is corrupt or unusable",
-                source or None,
-            )
-        xy_parts.append(xy)
-        oi.append(np.full(has.size, j, np.int64))
-        op.append(p3[has].astype(np.int64))
-        o2.append(has.astype(np.int64))
-    oi = np.concatenate(oi) if oi else np.zeros(0, np.int64)
-    op3 = np.concatenate(op) if op else np.zeros(0, np.int64)
-    o2 = np.concatenate(o2) if o2 else np.zeros(0, np.int64)
-    xy = np.vstack(xy_parts) if xy_parts else np.zeros((0, 2))
+    arrays = arrays_from_reconstruction(rec) if arrays is None else arrays
+    rows, kp_start = arrays.keypoint_rows(img_ids)
+    _check_arrays_match(rec, images, arrays, kp_start, source)
+    pids, X, rgb = arrays.point_ids, arrays.xyz.copy(), arrays.rgb
+    uv_all, p3_all = arrays.kp_xy[rows], arrays.kp_point[rows]
+    keypoints = np.split(uv_all, kp_start[1:-1]) if len(images) else []
+    has = np.flatnonzero(p3_all != np.uint64(pycolmap.INVALID_POINT3D_ID))
+    oi = np.repeat(np.arange(len(images), dtype=np.int64), np.diff(kp_start))[has]
+    o2 = has - kp_start[oi]  # point2D index of each observation in its image
+    op3 = p3_all[has].astype(np.int64)
+    image_cam = np.array([cam_index[im.camera_id] for im in images], np.int64)
+    xy = _observed_frame_xy(rec, images, cam_ids, image_cam, oi, o2, uv_all[has], distortion, source)
     opi = np.searchsorted(pids, op3)
     if op3.size and (np.any(opi >= len(pids)) or np.any(pids[np.minimum(opi, len(pids) - 1)] != op3)):
         raise AdapterError("an image observes a 3D point the model does not hold (corrupt model)", source or None)
@@ -110,7 +96,7 @@ def block_from_reconstruction(
     block = Block(
         cameras=cameras,
         image_ids=np.array([im.name for im in images], dtype=object),
-        image_camera=np.array([cam_index[im.camera_id] for im in images], np.int64),
+        image_camera=image_cam,
         R=R,
         C=C,
         point_ids=np.array([f"p{p}" for p in pids], dtype=object),
@@ -126,7 +112,7 @@ def block_from_reconstruction(
             "colmap": {
                 "distortion": distortion,
                 "cameras": meta_cams,
-                "image_id": np.array(img_ids, np.int64),
+                "image_id": img_ids,
                 "point3D_id": pids,
                 "point2D_idx": o2,
                 "keypoints": keypoints,
@@ -144,6 +130,41 @@ def block_from_reconstruction(
     cams = [cam.with_ap(ap_set("none", b)) for cam in block.cameras]
     meta = dict(block.meta, flight_axis=geo["axis"], flight=geo, image_base_px=b)
     return block.replace(cameras=cams, meta=meta)
+
+
+def _check_arrays_match(rec, images: list, arrays: ModelArrays, kp_start: np.ndarray, source: str) -> None:
+    """The arrays describe ``rec``: as many points, and as many keypoints in every registered image."""
+    counts = np.array([im.num_points2D() for im in images], np.int64)
+    if len(arrays.point_ids) != rec.num_points3D() or not np.array_equal(counts, np.diff(kp_start)):
+        raise AdapterError(
+            "the model's files and the reconstruction pycolmap read differ (corrupt model)", source or None
+        )
+
+
+def _observed_frame_xy(rec, images, cam_ids, image_cam, oi, o2, uv, distortion: str, source: str) -> np.ndarray:
+    """orthoap image coordinates (k, 2) of the observations' pixels ``uv``, camera by camera (``frame_from_pixels``).
+
+    Raises ``AdapterError`` naming the first observation (image order) that a camera cannot map.
+    """
+    xy = np.empty((len(uv), 2))
+    obs_cam = image_cam[oi]
+    for k, cid in enumerate(cam_ids):
+        sel = np.flatnonzero(obs_cam == k)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # checked just below
+            xy[sel] = frame_from_pixels(rec.cameras[cid], uv[sel], distortion)
+    bad = np.flatnonzero(~np.isfinite(xy).all(axis=1))
+    if bad.size:
+        r = int(bad[0])
+        im = images[oi[r]]
+        cam = rec.cameras[im.camera_id]
+        pu, pv = uv[r]
+        raise AdapterError(
+            f"image {im.image_id} ({im.name}): point2D {int(o2[r])} at ({pu:.6g}, {pv:.6g}) px cannot be "
+            f"mapped through camera {im.camera_id} ({cam.model.name}, parameters "
+            f"{', '.join(f'{v:.6g}' for v in cam.params)}); the camera model is corrupt or unusable",
+            source or None,
+        )
+    return xy
 
 
 def export_point_ids(block: Block) -> np.ndarray:

@@ -30,10 +30,11 @@ class _Bin:
             )
 
     def unpack(self, fmt: str):
-        s = struct.Struct("<" + fmt)
-        self.need(s.size)
-        out = s.unpack_from(self.data, self.off)
-        self.off += s.size
+        fmt = "<" + fmt
+        size = struct.calcsize(fmt)  # struct's own cache of compiled formats: no Struct built per record
+        self.need(size)
+        out = struct.unpack_from(fmt, self.data, self.off)
+        self.off += size
         return out
 
     def count(self, what: str, min_size: int) -> int:
@@ -150,39 +151,57 @@ def _parse_binary(folder: Path, with_rigs: bool) -> _Parsed:
             raise _err(f"image {iid}: the name is not UTF-8 ({raw[:40]!r})", f.path) from None
         _check_image(m, iid, cid, name, pose, pts["x"], pts["y"], f.path, None)
         m.images[iid] = (None, cid, name, pts["id"].astype(np.uint64))
+        m.xy[iid] = np.column_stack([pts["x"], pts["y"]])
     f.done()
-    f = _Bin(folder / "points3D.bin")
-    head = struct.Struct("<Q3d3BdQ")
-    n_pts = f.count("points", head.size)
+    _parse_points(_Bin(folder / "points3D.bin"), m)
+    return m
+
+
+# One points3D.bin record head: id, X Y Z, R G B, error, track length (then the track, 8 bytes an element).
+_POINT_HEAD = np.dtype([("id", "<u8"), ("xyz", "<f8", (3,)), ("rgb", "u1", (3,)), ("error", "<f8"), ("n", "<u8")])
+
+
+def _point_heads(f: _Bin, n_pts: int) -> np.ndarray:
+    """Byte offsets (n_pts,) of the point records: one pass over the track lengths, every record bounds-checked."""
     data, off, size = f.data, f.off, len(f.data)
-    heads, starts = [], []
+    hs = _POINT_HEAD.itemsize
+    length = struct.Struct("<Q").unpack_from
+    starts = [0] * n_pts
     for k in range(n_pts):
-        if off + head.size > size:
+        if off + hs > size:
             f.off, f.ctx = off, f"point record {k + 1}"
-            f.need(head.size)
-        h = head.unpack_from(data, off)
-        off += head.size
-        if h[8] > (size - off) // 8:
+            f.need(hs)
+        (n,) = length(data, off + hs - 8)
+        if n > (size - off - hs) // 8:
+            (pid,) = length(data, off)
             raise _err(
-                f"point3D {h[0]}: claims a track of {h[8]} at byte {off - 8}, but only {size - off} bytes follow; "
-                "the file is truncated or corrupt",
+                f"point3D {pid}: claims a track of {n} at byte {off + hs - 8}, but only {size - off - hs} bytes "
+                "follow; the file is truncated or corrupt",
                 f.path,
             )
-        heads.append(h)
-        starts.append(off)
-        off += 8 * h[8]
+        starts[k] = off
+        off += hs + 8 * n
     f.off = off
+    return np.array(starts, np.int64)
+
+
+def _parse_points(f: _Bin, m: _Parsed) -> None:
+    """Ids, coordinates, colours and tracks of points3D.bin into ``m``."""
+    hs = _POINT_HEAD.itemsize
+    starts = _point_heads(f, f.count("points", hs))
     f.done()
-    hd = np.array([h[:4] for h in heads], float).reshape(-1, 4)
-    lengths = np.array([h[8] for h in heads], np.int64)
-    ids = np.array([h[0] for h in heads], np.uint64)
-    bad = np.flatnonzero(~np.isfinite(hd[:, 1:]).all(axis=1))
+    end = np.append(starts[1:], f.off)
+    lengths = (end - starts - hs) // 8
+    # the records are heads and tracks in turn: a byte mask splits them into two contiguous arrays
+    body = np.frombuffer(f.data, np.uint8)[int(starts[0]) if len(starts) else f.off : f.off]
+    seg = np.column_stack([np.full(len(starts), hs), 8 * lengths]).ravel()
+    is_track = np.repeat(np.tile([False, True], len(starts)), seg)
+    heads = body[~is_track].view(_POINT_HEAD)
+    ids = heads["id"].astype(np.uint64)
+    xyz = heads["xyz"].astype(float).reshape(-1, 3)
+    bad = np.flatnonzero(~np.isfinite(xyz).all(axis=1))
     if bad.size:
         raise _err(f"point3D {ids[bad[0]]}: NaN or inf in the coordinates", f.path)
-    # track elements (image_id u32, point2D_idx u32) gathered from their byte offsets
-    first = np.repeat(np.array(starts, np.int64) - 8 * np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
-    at = first + 8 * np.arange(int(lengths.sum()), dtype=np.int64)
-    raw = np.frombuffer(data, np.uint8)
-    tr = raw[at[:, None] + np.arange(8)].copy().view("<u4").reshape(-1, 2).astype(np.int64)
+    tr = body[is_track].view("<u4").reshape(-1, 2).astype(np.int64)  # (image_id, point2D_idx) per element
     m.p_ids, m.p_lines, m.p_len, m.p_track = ids, None, lengths, tr
-    return m
+    m.p_xyz, m.p_rgb = xyz, heads["rgb"].astype(np.uint8).reshape(-1, 3)

@@ -167,9 +167,10 @@ def _parse_text(folder: Path, with_rigs: bool) -> _Parsed:
         x, y, ids = _points2d(line2, p, n2, iid)
         _check_image(m, iid, cid, tok[9], pose, x, y, p, n)
         m.images[iid] = (n, cid, tok[9], ids)
+        m.xy[iid] = np.column_stack([x, y])
     p = str(folder / "points3D.txt")
     seen = {}
-    ids, lines, tracks = [], [], []
+    ids, lines, tracks, coords, colours = [], [], [], [], []
     for n, tok in _data_rows(folder / "points3D.txt"):
         if len(tok) < 8 or len(tok) % 2:
             raise _err(
@@ -181,8 +182,7 @@ def _parse_text(folder: Path, with_rigs: bool) -> _Parsed:
         xyz = [_float(t, p, n, f"point3D {pid}: X Y Z") for t in tok[1:4]]
         if not np.all(np.isfinite(xyz)):
             raise _err(f"point3D {pid}: NaN or inf in the coordinates", p, n)
-        for t in tok[4:7]:
-            _int(t, p, n, f"point3D {pid}: colour", 0, 255)
+        rgb = [_int(t, p, n, f"point3D {pid}: colour", 0, 255) for t in tok[4:7]]
         if not np.isfinite(_float(tok[7], p, n, f"point3D {pid}: ERROR")):
             raise _err(f"point3D {pid}: ERROR must be a finite number (COLMAP writes -1 when unknown)", p, n)
         track = [_int(t, p, n, f"point3D {pid}: track") for t in tok[8:]]
@@ -192,7 +192,10 @@ def _parse_text(folder: Path, with_rigs: bool) -> _Parsed:
         ids.append(pid)
         lines.append(n)
         tracks.append(track)
+        coords.append(xyz)
+        colours.append(rgb)
     m.p_ids, m.p_lines = np.array(ids, np.uint64), lines
+    m.p_xyz, m.p_rgb = np.array(coords, float).reshape(-1, 3), np.array(colours, np.uint8).reshape(-1, 3)
     m.p_len = np.array([len(t) // 2 for t in tracks], np.int64)
     m.p_track = np.array([v for t in tracks for v in t], np.int64).reshape(-1, 2)
     return m

@@ -11,9 +11,10 @@ from orthoap.errors import AdapterError
 from orthoap.model.block import Block
 
 from ..options import DEFAULT_DISTORTION
+from .arrays import ModelArrays, arrays_from_parsed
 from .checks import _FILES
 from .convert import block_from_reconstruction
-from .validate import check_model
+from .validate import checked_model
 
 
 def is_colmap_model(folder) -> bool:
@@ -30,6 +31,11 @@ def read_reconstruction(folder) -> pycolmap.Reconstruction:
     own source line. Every ``AdapterError`` names the file and the line, or
     the object id / byte offset.
     """
+    return read_model(folder)[0]
+
+
+def read_model(folder) -> tuple[pycolmap.Reconstruction, ModelArrays]:
+    """``read_reconstruction`` and the model's keypoints and points as arrays, from the files' check."""
     p = Path(folder)
     if not p.is_dir():
         raise AdapterError("is not a folder; give the COLMAP model folder (with cameras.bin, images.bin, ...)", str(p))
@@ -39,18 +45,19 @@ def read_reconstruction(folder) -> pycolmap.Reconstruction:
             f"is not a COLMAP model: {', '.join(missing)} (.bin or .txt) missing; point to the sparse/N folder",
             str(p),
         )
-    check_model(p)
+    _, parsed = checked_model(p)
     try:
         rec = pycolmap.Reconstruction(str(p))
     except Exception as exc:  # pycolmap raises plain RuntimeError / ValueError
         raise AdapterError(f"pycolmap cannot read this model ({exc})", str(p)) from exc
     if rec.num_reg_images() == 0:
         raise AdapterError("the model has no registered image", str(p))
-    return rec
+    return rec, arrays_from_parsed(parsed)
 
 
 def read_colmap(
     folder, distortion: str = DEFAULT_DISTORTION, sigma_px: float = 0.5, base: float | None = None
 ) -> Block:
     """``block_from_reconstruction(read_reconstruction(folder), ...)``."""
-    return block_from_reconstruction(read_reconstruction(folder), distortion, sigma_px, base, str(folder))
+    rec, arrays = read_model(folder)
+    return block_from_reconstruction(rec, distortion, sigma_px, base, str(folder), arrays)

@@ -134,6 +134,11 @@ def check_model(folder) -> str:
     format is followed: binary when cameras, images and points3D .bin all
     exist, else text; rigs and frames are optional but go together.
     """
+    return checked_model(folder)[0]
+
+
+def checked_model(folder) -> tuple[str, _Parsed]:
+    """``check_model``'s (format, what the parser read): the keypoints and points serve the block too."""
     p = Path(folder)
     for ext in ("bin", "txt"):
         if all((p / f"{n}.{ext}").is_file() for n in _FILES):
@@ -151,4 +156,4 @@ def check_model(folder) -> str:
         raise AdapterError(f"holds {have}.{ext} but not {miss}.{ext}; COLMAP writes both, or neither", str(p))
     m = _parse_binary(p, rig) if ext == "bin" else _parse_text(p, rig)
     _check_references(m, p)
-    return ext
+    return ext, m

@@ -55,6 +55,7 @@ import pycolmap
 
 from orthoap.errors import AdapterError, OptionsError
 
+from ..colmap.arrays import ModelArrays
 from ..gcp import GroundControl
 from ..gnss import GnssPriors
 from ..options import GeorefOptions
@@ -85,8 +86,13 @@ def georeference(
     options: GeorefOptions | None = None,
     source: str = "",
     priors: GnssPriors | None = None,
+    arrays: ModelArrays | None = None,
 ) -> GeorefProject:
-    """Georeference ``rec`` with ``gc`` and / or GNSS positions ``priors``; build the block (package docstring)."""
+    """Georeference ``rec`` with ``gc`` and / or GNSS positions ``priors``; build the block (package docstring).
+
+    ``arrays``: ``rec``'s keypoints and points as arrays, as ``orthoap.adapters.colmap.read_model`` returns them
+    with a model read from its folder (they save reading them object by object); None reads them from ``rec``.
+    """
     opt = options or GeorefOptions()
     opt.check()
     if gc is None and priors is None:
@@ -94,5 +100,5 @@ def georeference(
     if gc is not None and gc.n == 0:
         raise AdapterError("holds no ground control", gc.source)
     if priors is not None:
-        return georeference_by_gnss(rec, gc, priors, opt, source)
-    return georeference_by_control(rec, gc, opt, source)
+        return georeference_by_gnss(rec, gc, priors, opt, source, arrays)
+    return georeference_by_control(rec, gc, opt, source, arrays)

@@ -12,6 +12,7 @@ import pycolmap
 from orthoap.errors import DatumError
 from orthoap.model.block import Block
 
+from ..colmap.arrays import ModelArrays
 from ..gcp import GroundControl
 from .marks import Triangulation, triangulate_marks
 from .project import GeorefProject
@@ -27,16 +28,19 @@ log = logging.getLogger("orthoap")
 
 
 def georeference_by_control(
-    rec: pycolmap.Reconstruction, gc: GroundControl, opt: GeorefOptions, source: str
+    rec: pycolmap.Reconstruction, gc: GroundControl, opt: GeorefOptions, source: str, arrays: ModelArrays | None = None
 ) -> GeorefProject:
-    """Similarity onto the control targets, the targets as weighted control, a height datum when plan-only."""
+    """Similarity onto the control targets, the targets as weighted control, a height datum when plan-only.
+
+    ``arrays``: ``rec``'s keypoints and points as arrays (``colmap.read.read_model``), or None.
+    """
     is_check, frame = check_targets_and_frame(gc, opt)
     local = frame.to_local(gc.xyz)
     tri = triangulate_marks(rec, gc, opt.mark_tol_px, opt.skip_bad_marks)
     plan_only = is_plan_only(gc, tri, is_check, local)
     ctl_fit = _fit_targets(tri, is_check, local, plan_only)
     sim, inl = fit_similarity(tri.xyz[ctl_fit], local[ctl_fit], plan_only, opt.sim3_tol)
-    geo, block = transformed_block(rec, sim, opt, source)
+    geo, block = transformed_block(rec, sim, opt, source, arrays)
     tg = _add_targets(block, geo, gc, tri, local, is_check, sim, plan_only, opt)
     if tg.n_control == 0:
         raise DatumError("no control target is left in the block; check the marks and --check")

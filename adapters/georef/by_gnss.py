@@ -12,6 +12,7 @@ import pycolmap
 from orthoap.errors import AdapterError, DatumError
 from orthoap.model.block import Block
 
+from ..colmap.arrays import ModelArrays
 from ..gcp import GroundControl
 from ..gnss import GnssPriors, LocalPriors, priors_in_frame
 from .marks import Triangulation, _image_lookup, triangulate_marks
@@ -28,9 +29,17 @@ log = logging.getLogger("orthoap")
 
 
 def georeference_by_gnss(
-    rec: pycolmap.Reconstruction, gc: GroundControl | None, priors: GnssPriors, opt: GeorefOptions, source: str
+    rec: pycolmap.Reconstruction,
+    gc: GroundControl | None,
+    priors: GnssPriors,
+    opt: GeorefOptions,
+    source: str,
+    arrays: ModelArrays | None = None,
 ) -> GeorefProject:
-    """The GNSS path: similarity onto the camera positions, the positions as weighted priors, targets if any."""
+    """The GNSS path: similarity onto the camera positions, the positions as weighted priors, targets if any.
+
+    ``arrays``: ``rec``'s keypoints and points as arrays (``colmap.read.read_model``), or None.
+    """
     is_check, frame = check_targets_and_frame(gc, opt, priors)
     loc = priors_in_frame(priors, frame, opt.gnss_sigma)
     reg, known, unknown = _match_images(rec, loc)
@@ -45,7 +54,7 @@ def georeference_by_gnss(
     _check_off_a_line(tgt)
     tol = _prior_fit_tol(opt, loc.sigma[known])
     sim, inl = fit_similarity(src, tgt, False, tol)
-    geo, block = transformed_block(rec, sim, opt, source)
+    geo, block = transformed_block(rec, sim, opt, source, arrays)
     plan_only = False
     tg = None
     if gc is not None:

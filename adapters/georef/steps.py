@@ -12,6 +12,7 @@ from orthoap.errors import OptionsError
 from orthoap.model.block import Block
 
 from ..colmap import block_from_reconstruction
+from ..colmap.arrays import ModelArrays
 from ..gcp import GroundControl, LocalFrame, split_check
 from ..gnss import GnssPriors, LocalPriors, gnss_frame
 from .marks import Triangulation
@@ -42,12 +43,20 @@ def is_plan_only(gc: GroundControl, tri: Triangulation, is_check: np.ndarray, lo
 
 
 def transformed_block(
-    rec: pycolmap.Reconstruction, sim: pycolmap.Sim3d, opt: GeorefOptions, source: str
+    rec: pycolmap.Reconstruction,
+    sim: pycolmap.Sim3d,
+    opt: GeorefOptions,
+    source: str,
+    arrays: ModelArrays | None = None,
 ) -> tuple[pycolmap.Reconstruction, Block]:
-    """(a transformed copy of ``rec``, its block in the local frame, thinned): the input is never modified."""
+    """(a transformed copy of ``rec``, its block in the local frame, thinned): the input is never modified.
+
+    ``arrays``: ``rec``'s keypoints and points (``colmap.read.read_model``), moved by ``sim`` for the block.
+    """
     geo = pycolmap.Reconstruction(rec)
     geo.transform(sim)
-    block = block_from_reconstruction(geo, opt.distortion, opt.tie_sigma_px, opt.base_px, source)
+    moved = None if arrays is None else arrays.transformed(sim)
+    block = block_from_reconstruction(geo, opt.distortion, opt.tie_sigma_px, opt.base_px, source, moved)
     return geo, thin_points(block, opt.max_points)
 
 

@@ -23,17 +23,17 @@ def georeference_model(model, gcp=None, marks=None, gnss=None, crs=None, options
     ``crs`` is the CRS of CSV control (``marks`` given, or no ``gnss``) and of GNSS positions that need one;
     with a gcp_list.txt and ``gnss`` it belongs to the positions only.
     """
-    from orthoap.adapters.colmap import read_reconstruction
+    from orthoap.adapters.colmap import read_model
     from orthoap.adapters.gcp import read_ground_control
     from orthoap.adapters.georef import GeorefOptions, georeference
     from orthoap.adapters.gnss import read_gnss
 
-    rec = read_reconstruction(model)
+    rec, arrays = read_model(model)
     control = None
     if gcp:
         control = read_ground_control(gcp, marks, crs if (marks or not gnss) else None)
     priors = read_gnss(gnss, crs) if gnss else None
-    return georeference(rec, control, options or GeorefOptions(), source=str(model), priors=priors)
+    return georeference(rec, control, options or GeorefOptions(), source=str(model), priors=priors, arrays=arrays)
 
 
 def default_centre_sigma(block) -> float:

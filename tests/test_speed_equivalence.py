@@ -1,0 +1,136 @@
+"""The faster paths outside the solver give the same numbers as the slower ones they replace.
+
+- A COLMAP model read from its folder brings its keypoints and points as arrays from the file check
+  (``read_model``); the block built from them equals the block read object by object from pycolmap,
+  bit for bit, for binary and text models, and after a similarity (``ModelArrays.transformed`` against
+  ``Reconstruction.transform``).
+- scipy.special gives scipy.stats' quantiles and tail probabilities over a grid of arguments (the
+  package imports no scipy.stats).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2  # noqa: F401  (import before pycolmap, see the pycolmap notes)
+import numpy as np
+import pycolmap
+import pytest
+
+from orthoap.adapters.colmap import block_from_reconstruction, read_model, write_reconstruction
+from orthoap.adapters.colmap.arrays import arrays_from_reconstruction, sim_times_points
+from orthoap.adapters.synthetic import synth_project
+
+COPR = Path(__file__).resolve().parents[1] / "plugin" / "data" / "copr" / "sparse"
+
+BLOCK_ARRAYS = ("image_ids", "image_camera", "R", "C", "point_ids", "X")
+BLOCK_ARRAYS += ("obs_image", "obs_point", "obs_xy", "obs_sigma")
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """{"bin": folder, "txt": folder} of one small simulated model, and COPR's shipped model."""
+    s = synth_project(tmp_path_factory.mktemp("speed"), strips=2, photos=5, points_per_image=40)
+    txt = write_reconstruction(s.rec, tmp_path_factory.mktemp("speed_txt") / "txt", text=True)
+    return {"bin": s.model, "txt": txt, "copr": COPR}
+
+
+def _sim() -> pycolmap.Sim3d:
+    q = np.array([0.1, -0.2, 0.3, 0.9])
+    return pycolmap.Sim3d(2.7, pycolmap.Rotation3d(q / np.linalg.norm(q)), np.array([10.5, -3.25, 7.0]))
+
+
+def _assert_same_block(a, b) -> None:
+    for name in BLOCK_ARRAYS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and np.array_equal(x, y), name
+    assert [c.ap.base for c in a.cameras] == [c.ap.base for c in b.cameras]
+    ma, mb = a.meta["colmap"], b.meta["colmap"]
+    for key in ("image_id", "point3D_id", "point2D_idx", "point_rgb"):
+        assert ma[key].dtype == mb[key].dtype and np.array_equal(ma[key], mb[key]), key
+    assert len(ma["keypoints"]) == len(mb["keypoints"])
+    assert all(np.array_equal(p, q) for p, q in zip(ma["keypoints"], mb["keypoints"]))
+    assert ma["cameras"] == mb["cameras"]
+    np.testing.assert_equal(a.meta["flight"], b.meta["flight"])  # NaN where no images overlap
+
+
+@pytest.mark.parametrize("kind", ["bin", "txt", "copr"])
+def test_file_arrays_equal_the_reconstruction_objects(models, kind):
+    rec, arrays = read_model(models[kind])
+    slow = arrays_from_reconstruction(rec)
+    rows, start = arrays.keypoint_rows(slow.image_ids)
+    assert np.array_equal(start, slow.kp_start)
+    assert np.array_equal(arrays.kp_xy[rows], slow.kp_xy) and np.array_equal(arrays.kp_point[rows], slow.kp_point)
+    for name in ("point_ids", "xyz", "rgb"):
+        assert np.array_equal(getattr(arrays, name), getattr(slow, name)), name
+
+
+@pytest.mark.parametrize("kind", ["bin", "txt", "copr"])
+@pytest.mark.parametrize("distortion", ["remove", "replace"])
+def test_block_from_arrays_equals_block_from_objects(models, kind, distortion):
+    rec, arrays = read_model(models[kind])
+    _assert_same_block(
+        block_from_reconstruction(rec, distortion, arrays=arrays), block_from_reconstruction(rec, distortion)
+    )
+
+
+def test_moved_arrays_equal_the_transformed_reconstruction(models):
+    rec, arrays = read_model(models["bin"])
+    sim = _sim()
+    geo = pycolmap.Reconstruction(rec)
+    geo.transform(sim)
+    moved = arrays.transformed(sim)
+    # Eigen's operation order, reproduced: the same bits as pycolmap's transform
+    assert np.array_equal(moved.xyz, arrays_from_reconstruction(geo).xyz)
+    assert np.array_equal(sim_times_points(sim, arrays.xyz[:5]), np.array([sim * x for x in arrays.xyz[:5]]))
+    _assert_same_block(block_from_reconstruction(geo, arrays=moved), block_from_reconstruction(geo))
+
+
+def test_model_without_points_reads(tmp_path):
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(
+        pycolmap.Camera(model="SIMPLE_RADIAL", width=64, height=48, params=[60.0, 32.0, 24.0, -0.2], camera_id=1)
+    )
+    for j in range(3):
+        im = pycolmap.Image(name=f"{j}.png", keypoints=np.array([[10.0, 10.0 + j]]), camera_id=1, image_id=j + 1)
+        rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(pycolmap.Rotation3d(), np.array([-j, 0.0, 0.0])))
+    folder = write_reconstruction(rec, tmp_path / "m")
+    back, arrays = read_model(folder)
+    assert arrays.xyz.shape == (0, 3) and arrays.kp_xy.shape == (3, 2)
+    _assert_same_block(
+        block_from_reconstruction(back, base=20.0, arrays=arrays), block_from_reconstruction(back, base=20.0)
+    )
+
+
+# ---------------------------------------------------------------- scipy.special instead of scipy.stats
+
+
+def test_special_functions_give_the_stats_values_over_a_grid():
+    from scipy import special, stats
+
+    dofs = np.array([1.0, 2.0, 3.0, 7.0, 37.0, 1000.0, 172988.0])
+    t = np.concatenate([np.linspace(0.0, 8.0, 41), [12.0, 30.0]])
+    for dof in dofs:  # two-sided p of a t-test (statistics.ap_table)
+        np.testing.assert_allclose(2 * special.stdtr(dof, -np.abs(t)), 2 * stats.t.sf(t, dof), rtol=1e-12, atol=0)
+    F = np.concatenate([np.linspace(0.0, 6.0, 31), [10.0, 50.0]])
+    for m in (1.0, 3.0, 12.0, 44.0):
+        for r in (5.0, 1000.0, 172988.0):  # F-test p (statistics.f_test)
+            np.testing.assert_allclose(special.fdtrc(m, r, F), stats.f.sf(F, m, r), rtol=1e-12, atol=1e-300)
+    alpha = np.array([1e-6, 1e-4, 0.001, 0.01, 0.05, 0.1, 0.5])
+    for k in (1.0, 2.0, 3.0):  # critical values of the w-tests (quality.blunders)
+        np.testing.assert_allclose(special.chdtri(k, alpha), stats.chi2.isf(alpha, k), rtol=1e-12)
+    p = np.array([1e-9, 1e-4, 0.0005, 0.025, 0.5, 0.975, 0.9995])  # normal quantiles (quality.control_fit)
+    np.testing.assert_allclose(special.ndtri(p), stats.norm.ppf(p), rtol=1e-12)
+
+
+def test_the_package_imports_no_scipy_stats():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, orthoap.report.results, orthoap.report.gnss_report, orthoap.quality.blunders, "
+        "orthoap.quality.control_fit, orthoap.quality.selection, orthoap.workflows.analysis; "
+        "print('scipy.stats' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
