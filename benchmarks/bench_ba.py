@@ -467,12 +467,8 @@ def machine() -> dict:
     import pycolmap
     import scipy
 
-    try:
-        import sksparse  # noqa: F401
+    from orthoap.solve.cholmod import BACKEND as cholmod
 
-        cholmod = True
-    except ImportError:
-        cholmod = False
     return {
         "cpus": os.cpu_count(),
         "load_average": list(os.getloadavg()),

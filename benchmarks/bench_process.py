@@ -13,8 +13,9 @@ Rows
   at the defaults (variance components, AP ground effects, control fit, TS),
   with the stopping rule set to COLMAP's: ``--ftol 1e-6 --step-sigma-tol 0``;
   ``+report`` rows add ``--report DIR``.
-- ``<set>/cholmod``: the same with ``--cholmod-site DIR`` (a folder holding scikit-sparse) first on
-  PYTHONPATH, so that the factorisations are CHOLMOD's (not installed by ``pip install .``).
+- ``<set>/cholmod``: the same with ``--cholmod-site DIR`` (a folder holding cvxopt or scikit-sparse, for
+  example ``pip install --target DIR cvxopt``) first on PYTHONPATH, so that the factorisations are CHOLMOD's
+  (the ``cholmod`` extra; not installed by ``pip install .``).
 - ``colmap sparse`` / ``colmap default``: ``benchmarks/colmap_ba.py`` (read the
   model with pycolmap, ``create_default_bundle_adjuster`` at COLMAP's settings,
   gauge by two cameras, write the adjusted model), SPARSE_SCHUR forced or
@@ -250,7 +251,7 @@ def run_row(
 ) -> dict:
     """Best of ``repeat`` fresh processes of one row (wall: the smallest; peak RSS: the largest).
 
-    ``<set>/cholmod`` rows run with ``cholmod_site`` (a folder holding scikit-sparse) first on PYTHONPATH.
+    ``<set>/cholmod`` rows run with ``cholmod_site`` (a folder holding cvxopt or scikit-sparse) first on PYTHONPATH.
     """
     env = None
     if row.endswith("/cholmod"):
@@ -331,7 +332,7 @@ def machine() -> dict:
         "load_average": list(os.getloadavg()),
         "numpy": np.__version__,
         "scipy": scipy.__version__,
-        "cholmod": importlib.util.find_spec("sksparse") is not None,
+        "cholmod": next((m for m in ("sksparse", "cvxopt") if importlib.util.find_spec(m) is not None), None),
         "python": sys.version.split()[0],
         "time": time.strftime("%Y-%m-%d %H:%M"),
     }
@@ -362,7 +363,9 @@ def parse(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workdir", default=str(Path(tempfile.gettempdir()) / "bench_process"))
     p.add_argument("--json", default=None, help="write the results here")
-    p.add_argument("--cholmod-site", default=None, help="folder with scikit-sparse for the <set>/cholmod rows")
+    p.add_argument(
+        "--cholmod-site", default=None, help="cvxopt / scikit-sparse folder (<set>/cholmod rows)"
+    )
     p.add_argument("--merge", default=None, help="print the tables of these result JSONs (comma-separated) only")
     a = p.parse_args(argv)
     a.images = [int(s) for s in a.images.split(",") if s]

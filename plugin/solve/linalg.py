@@ -2,7 +2,7 @@
 
 The reduced system is symmetric positive definite once the datum is fixed.
 ``dense`` uses LAPACK Cholesky; ``sparse`` uses CHOLMOD's supernodal Cholesky
-(``scikit-sparse``, an optional dependency) when it is installed, otherwise
+(the optional ``cholmod`` extra: cvxopt or scikit-sparse, ``orthoap.solve.cholmod``) when it is installed, otherwise
 SuperLU in symmetric mode on a minimum-degree ordering. ``auto`` picks CHOLMOD
 when it is there (it was faster than dense LAPACK at every size measured on
 the 2-core machine, see benchmarks/README.md), else dense up to ``DENSE_MAX``
@@ -34,14 +34,11 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import RankDeficientError
+from .cholmod import BACKEND as _CHOLMOD_BACKEND
+from .cholmod import NotPositiveDefinite
+from .cholmod import analyze as _cholmod_analyze
 
-try:  # optional: CHOLMOD through scikit-sparse
-    from sksparse.cholmod import CholmodNotPositiveDefiniteError
-    from sksparse.cholmod import analyze as _cholmod_analyze
-
-    HAVE_CHOLMOD = True
-except ImportError:  # pragma: no cover - depends on the machine
-    HAVE_CHOLMOD = False
+HAVE_CHOLMOD = _CHOLMOD_BACKEND is not None  # optional: scikit-sparse or cvxopt (``orthoap.solve.cholmod``)
 
 __all__ = [
     "Factor",
@@ -137,12 +134,11 @@ class Factor:
                 raise RankDeficientError(f"reduced normal matrix is not positive definite ({exc})") from exc
         elif method == "cholmod":
             lower = _lower_csc(a)
-            f = symbolic.copy() if symbolic is not None else _cholmod_analyze(lower, mode="supernodal")
+            analysis = symbolic if symbolic is not None else _cholmod_analyze(lower)
             try:
-                f.cholesky_inplace(lower)
-            except CholmodNotPositiveDefiniteError as exc:
+                self._f = analysis.cholesky(lower)
+            except NotPositiveDefinite as exc:
                 raise RankDeficientError(f"reduced normal matrix is not positive definite ({exc})") from exc
-            self._f = f
         else:
             self._lu = spla.splu(
                 sp.csc_matrix(_full(a, upper)),
@@ -174,8 +170,8 @@ class Factor:
         the Cholesky factor is L D^½. None if it pivoted off the diagonal (perm_r ≠ perm_c).
         """
         if self.method == "cholmod":
-            L = self._f.L().tocsc()
-            perm = np.asarray(self._f.P(), np.int64)
+            L = self._f.L().copy()
+            perm = self._f.P()
         elif self.method == "sparse":
             lu = self._lu
             if not np.array_equal(lu.perm_r, lu.perm_c):
@@ -271,7 +267,7 @@ def _symbolic(a, kind: str, cache):
     if kind != "cholmod" or cache is None:
         return None
     if getattr(cache, "symbolic", None) is None or cache.symbolic_n != a.shape[0]:
-        cache.symbolic = _cholmod_analyze(_lower_csc(a), mode="supernodal")
+        cache.symbolic = _cholmod_analyze(_lower_csc(a))
         cache.symbolic_n = a.shape[0]
     return cache.symbolic
 
