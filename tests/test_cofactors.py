@@ -123,6 +123,11 @@ def test_covariance_as_a_separate_call_equals_the_one_in_adjust(pair):
     assert [r["sigma"] for r in ap_table(full)] == pytest.approx([r["sigma"] for r in ap_table(dense)], rel=1e-9)
 
 
+# Iterate until the step is zero at rounding level: the precision's normal equations (of the state one step back,
+# REUSE_STEP_SIGMA) are then those of the final state, where the references are built.
+EXACT = {"step_sigma_tol": 0.0, "ftol": 0.0, "step_tol": 0.0}
+
+
 def _generic_residual_cofactors(res):
     """I − a Qxx aᵀ from the generic sparse normal equations (their own Jacobian) at ``res``'s solution."""
     import orthoap.solve.normal_equations as neq
@@ -148,7 +153,7 @@ def test_block_residual_cofactors_equal_the_generic_ones(aps, interior, control)
         cs = blk.control_sigma.copy()
         cs[1::2][cs[1::2] == 0] = 0.05
         blk = blk.replace(control_sigma=cs)
-    res = adjust(blk, AdjustOptions(refine_interior=interior, cofactors="selected"))
+    res = adjust(blk, AdjustOptions(refine_interior=interior, cofactors="selected", **EXACT))
     assert isinstance(res.precision.normal, BlockNormalEquations)
     fast = residual_cofactors(res)
     ref = _generic_residual_cofactors(res)
@@ -167,8 +172,28 @@ def test_two_cameras_block_residual_cofactors_and_point_covariances():
     blk = with_ap_set(simulate_block(spec).block, "ebner12")
     cams = [blk.cameras[0], dataclasses.replace(blk.cameras[0], name="cam2")]
     blk = blk.replace(cameras=cams, image_camera=(np.arange(blk.n_images) % 2).astype(np.int64))
-    sel = adjust(blk, AdjustOptions(cofactors="selected", refine_interior=True))
-    dense = adjust(blk, AdjustOptions(cofactors="dense", refine_interior=True))
+    sel = adjust(blk, AdjustOptions(cofactors="selected", refine_interior=True, **EXACT))
+    dense = adjust(blk, AdjustOptions(cofactors="dense", refine_interior=True, **EXACT))
     assert len(sel.precision.normal.blocks.cams) == 2
     np.testing.assert_allclose(residual_cofactors(sel), _generic_residual_cofactors(dense), rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(sel.point_cov, dense.point_cov, rtol=1e-7, atol=1e-9 * np.abs(dense.point_cov).max())
+
+
+def test_precision_one_step_back_equals_the_final_states(monkeypatch):
+    """A converged adjustment's precision comes from the normal equations before its last step (one build
+    fewer) when that step moved no unknown by more than 0.01 σ; it equals the final state's to 1e-5."""
+    import orthoap.solve.adjustment as adj
+    from orthoap.quality.statistics import residual_cofactors
+
+    spec = SimulationSpec(strips=3, photos=6, grid="dense", points_per_image=40, side_overlap=0.3)
+    blk = with_ap_set(simulate_block(spec).block, "ebner12")
+    builds = []
+    real = adj.build_normal_equations
+    monkeypatch.setattr(adj, "build_normal_equations", lambda *a, **k: builds.append(1) or real(*a, **k))
+    res = adjust(blk, AdjustOptions(cofactors="selected"))
+    assert res.success and res.history[-1]["step_sigma"] <= adj.REUSE_STEP_SIGMA
+    assert len(builds) == res.iterations  # one per iteration: none at the final state
+    again = covariance(res.__class__(**{**res.__dict__, "precision": None}))  # built at the final state
+    np.testing.assert_allclose(res.point_cov, again.point_cov, rtol=1e-5, atol=1e-7 * np.abs(again.point_cov).max())
+    np.testing.assert_allclose(residual_cofactors(res), residual_cofactors(again), rtol=1e-5, atol=1e-6)
+    assert not np.array_equal(res.point_cov, again.point_cov)  # two states: the comparison is not trivial

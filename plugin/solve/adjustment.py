@@ -58,6 +58,12 @@ __all__ = [
 
 log = logging.getLogger("orthoap")
 
+# The precision of a converged adjustment is computed from the normal equations of the state before the
+# last step when that step moved no unknown by more than this fraction of its σ (Cauchy-Schwarz bound,
+# ``AdjustOptions.step_sigma_tol``): the design matrix changes by O(δ), far below the precision of any σ,
+# and one build and factorisation of the normal equations is saved. The residuals and σ0 are the final ones.
+REUSE_STEP_SIGMA = 0.01
+
 
 def _apply(block: Block, lay: Layout, dc: np.ndarray, dp: np.ndarray, exact_similarity: bool = True) -> Block:
     """The state after the step; the block-wide similarity part applied exactly (``orthoap.solve.step``)."""
@@ -192,7 +198,7 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
     normal = build_normal_equations(block, layout, w, ws)
     # The rank check runs on the undamped reduced matrix of the start values (and again for the
     # covariance); the first trial step is the undamped one from its factorisation.
-    first = checked_first_step(normal, layout, opt.rank_tol, opt.solver)
+    first, checked = checked_first_step(normal, layout, opt.rank_tol, opt.solver)  # checked: of ``normal``
     n_obs = _observation_count(block, layout, w)
     n_unk = layout.n + int(layout.free_point.sum())
     red = n_obs - n_unk
@@ -254,17 +260,20 @@ def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResu
         if status and not opt.covariance:
             normal = None  # converged: the normal equations at the solution are left to ``covariance``
             break
+        if status and step_sigma <= REUSE_STEP_SIGMA:
+            break  # the precision from the normal equations one step back (REUSE_STEP_SIGMA)
         same = ws.recall(state)
         if same is None:
             ws.release()  # the previous normal equations are this loop's alone: free them before the next
             same = build_normal_equations(state, layout, w, ws)
-        normal = same
+        if same is not normal:
+            normal, checked = same, None
         if status:
             break
     sigma0 = float(np.sqrt(cost / red)) if red > 0 else float("nan")
     precision = None
     if opt.covariance:
-        precision = estimate_precision(normal, layout, opt, sigma0, state.point_ids)
+        precision = estimate_precision(normal, layout, opt, sigma0, state.point_ids, checked)
     elif normal is not None:  # not converged: the normal equations of the last state, not inverted
         precision = Precision(layout, sigma0, normal, Vinv=inv3(normal.V), point_ids=state.point_ids)
     return _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0)

@@ -559,21 +559,23 @@ def checked_rank(ne: NormalEquations, layout: Layout, tol: float, method: str):
 
 
 def checked_first_step(ne: NormalEquations, layout: Layout, tol: float, method: str):
-    """Rank check of the undamped reduced matrix, and the undamped step (δc, δp) from its factor, or None.
+    """Rank check of the undamped reduced matrix: (the undamped step (δc, δp) from its factor or None,
+    (S, rank_check's factor-and-scale) or None).
 
-    None also when the rank check keeps no factor, or when nearly dependent unknowns (a scaled pivot
-    below 1e-4) call for the loop's damped step instead of the Gauss-Newton one.
+    The step is None also when the rank check keeps no factor, or when nearly dependent unknowns (a
+    scaled pivot below 1e-4) call for the loop's damped step instead of the Gauss-Newton one. The
+    second item is what ``estimate_precision`` re-uses for these normal equations.
     """
     if not layout.n:
-        return None
-    _, checked, rhs, Vinv = checked_rank(ne, layout, tol, method)
+        return None, None
+    S, checked, rhs, Vinv = checked_rank(ne, layout, tol, method)
     if checked is None:
-        return None
+        return None, None
     f, s = checked  # f factors diag(s) S diag(s), unit diagonal
     if f.min_pivot() < 1e-4:
-        return None
+        return None, (S, checked)
     dc = s * f.solve(s * rhs)
-    return dc, ne.back(dc, Vinv)
+    return (dc, ne.back(dc, Vinv)), (S, checked)
 
 
 def name_rank_defect(ne: NormalEquations, layout: Layout, tol: float, method: str) -> None:

@@ -102,16 +102,17 @@ class Precision:
 
 
 def estimate_precision(
-    normal: NormalEquations, layout: Layout, opt: AdjustOptions, sigma0: float, point_ids=None
+    normal: NormalEquations, layout: Layout, opt: AdjustOptions, sigma0: float, point_ids=None, checked=None
 ) -> Precision:
     """Qcc of the reduced unknowns and σ0²-scaled 3 × 3 covariance of every point, at the solution.
 
     Qcc by ``cofactors.cofactor_matrix`` after the rank check: dense LAPACK, or the selected inverse on
-    the pattern of the sparse factor for large systems (``AdjustOptions.cofactors``).
+    the pattern of the sparse factor for large systems (``AdjustOptions.cofactors``). ``checked``: the
+    (S, factor-and-scale) of the rank check of these normal equations when the caller has it.
     """
     Qcc = DenseCofactors(np.zeros((0, 0)))
     if layout.n:
-        S, checked, _, _ = checked_rank(normal, layout, opt.rank_tol, opt.solver)
+        S, checked = checked if checked is not None else checked_rank(normal, layout, opt.rank_tol, opt.solver)[:2]
         Qcc = cofactor_matrix(S, upper=normal.upper, method=opt.solver, form=opt.cofactors, checked=checked)
     Vinv = inv3(normal.V)
     point_cov = normal.point_cofactors(Vinv, Qcc) * sigma0**2
