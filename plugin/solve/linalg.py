@@ -904,143 +904,190 @@ class BlockSchur:
 
     # ---------------------------------------------------------------- covariance
 
-    def _block_cofactors(self, Q) -> tuple[np.ndarray, np.ndarray]:
-        """(Q[i, j] for every image-pair block (i, j) of S (nb, 6, 6), the block of every observation pair)."""
+    def _block_cofactors(self, Q) -> np.ndarray:
+        """Q[i, j] of every image-pair block (i ≤ j) of S, then their transposes Q[j, i]: (2 nb, 6, 6)."""
         st = self.st
-        if "pair_block" not in st.cache:
-            st.cache["pair_block"] = np.repeat(np.arange(len(st.block_row)), np.diff(st.pair_block_starts))
-        return Q.image_blocks(st.block_row, st.block_col), st.cache["pair_block"]
+        qb = Q.image_blocks(st.block_row, st.block_col)
+        return np.concatenate([qb, _t(qb)])
 
-    def _cofactor_parts(self, Vinv: np.ndarray, Q) -> dict:
-        """The pieces the point and observation cofactors share, computed once.
+    def _track_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The blocks of every ordered pair (o, b) of observations of one point, by point, then o, then b.
 
-        Y (k, 3, 6), the image-pair blocks, Y_g = W_gᵀ V⁻¹ (m, g, 3), the rows Q[g, :] (solves),
-        and P = Σ_o Y_o Q[i_o, g] per point (m, 3, g).
+        (blk, first): blk[e] the block Q[i_o, i_b] of pair e in ``_block_cofactors`` (a transposed one
+        when i_o > i_b); first (n_pt + 1) the first pair of each point (point order: a point of t
+        observations has t² pairs, o's run of t pairs lists its point's observations b in point
+        order). Kept on the structure.
         """
         st = self.st
-        n, g = (st.n_img if st.eo else 0), st.n_glob
-        parts = {"YT": None, "blocks": None, "Yg": None, "Qg": None, "P": None}
-        if n:
-            parts["YT"], parts["blocks"] = self._yt(Vinv), self._block_cofactors(Q)
-        if g:
-            parts["Yg"] = np.matmul(_t(self.Wg), Vinv)
-            parts["Qg"] = Q.rows(np.arange(6 * n, 6 * n + g))
-            if n:
-                parts["P"] = self._yqeg(Vinv, parts["Qg"])
-        return parts
+        if "track_pairs" not in st.cache:
+            k, nb = len(st.obs_point), len(st.block_row)
+            t = np.diff(st.pt_starts)
+            first = np.concatenate([[0], np.cumsum(t * t)])
+            it = np.int32 if max(int(first[-1]), 2 * nb) < 2**31 - 1 else np.int64
+            tk = np.repeat(t, t)  # the track length of each observation, point order
+            rank = np.arange(k) - np.repeat(st.pt_starts[:-1], t)  # its place in the track
+            rank_o, row_o = np.empty(k, np.int64), np.empty(k, np.int64)
+            rank_o[st.pt_order] = rank
+            row_o[st.pt_order] = np.repeat(first[:-1], t) + rank * tk  # the first pair of its run
+            pa, pb = st.pair_a, st.pair_b
+            blk = np.repeat(np.arange(nb, dtype=it), np.diff(st.pair_block_starts))
+            bl = np.empty(int(first[-1]), it)
+            bl[row_o[pa] + rank_o[pb]] = blk
+            off = np.flatnonzero(st.obs_image[pa] < st.obs_image[pb])  # (b, o) is listed only as (o, b)
+            bl[row_o[pb[off]] + rank_o[pa[off]]] = blk[off] + nb
+            if len(pa) + len(off) != len(bl):  # pragma: no cover - the pair list of schur_structure changed
+                raise AssertionError("the observation pairs do not cover every ordered pair of a track")
+            st.cache["track_pairs"] = (bl, first)
+        return st.cache["track_pairs"]
 
-    def point_cofactors(self, Vinv: np.ndarray, Q, parts: dict | None = None) -> np.ndarray:
-        """Q_pp = V⁻¹ + V⁻¹ W_pᵀ Qcc W_p V⁻¹ per point (m, 3, 3), from the Qcc blocks the point touches.
-
-        ``Q``: a ``cofactors`` object (image-pair blocks, rows of the camera-wide unknowns);
-        ``parts``: ``_cofactor_parts`` when the caller has them.
-        """
+    def _point_ranges(self, first: np.ndarray | None) -> list[tuple[int, int]]:
+        """Ranges of points whose observations (and track pairs) number about ``_CHUNK``."""
         st = self.st
-        out = Vinv.copy()
-        if Q.n == 0:
-            return out
+        cost = st.pt_starts if first is None else st.pt_starts + first
+        cuts = np.searchsorted(cost, np.arange(_CHUNK, int(cost[-1]), _CHUNK))
+        bounds = np.unique(np.concatenate([[0], cuts, [st.n_pt]]))
+        return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+
+    def _camera_rows_of(self, obs: np.ndarray) -> np.ndarray:
+        """``camera_rows`` of the observations ``obs``; one camera holding every observation needs no search."""
+        cb = self.cams[0] if len(self.cams) == 1 else None
+        if cb is None or len(cb.obs) != len(self.B) or cb.g != self.st.n_glob or cb.col != 0:
+            return self.camera_rows(obs)
+        return cb.dense(obs)  # cb.obs is every observation, sorted: position = observation index
+
+    def _cofactor_shared(self, Vinv: np.ndarray, Q) -> dict:
+        """What every point range reads: the image-pair blocks, [Q_ii | Q_ig] per image (n, 6, 6 + g), Q_gg."""
+        st = self.st
         n, g = (st.n_img if st.eo else 0), st.n_glob
-        parts = self._cofactor_parts(Vinv, Q) if parts is None else parts
+        out = {"Qb": None, "Qi": None, "Qeg": None, "Qgg": None}
+        Qg = Q.rows(np.arange(6 * n, 6 * n + g)) if g else np.zeros((0, 6 * n))
         if n:
-            self._pair_cofactors(parts["YT"], parts["blocks"], out)
+            out["Qb"] = self._block_cofactors(Q)
+            out["Qi"] = np.concatenate([out["Qb"][st.diag_block], Qg[:, : 6 * n].T.reshape(n, 6, g)], axis=2)
+            out["Qeg"] = np.ascontiguousarray(out["Qi"][:, :, 6:])
         if g:
-            # P Y_g + (P Y_g)ᵀ + Y_gᵀ Q_gg Y_g = M Y_g + (M Y_g)ᵀ with M = P + ½ (Q_gg Y_g)ᵀ,
-            # P = Σ_o Y_o Q[i_o, g] per point; Q_gg Y_g for all points as one product
-            Yg = parts["Yg"]
-            m = len(Yg)
-            Qgg = np.ascontiguousarray(parts["Qg"][:, 6 * n :])
-            qy = (Qgg @ np.ascontiguousarray(Yg.transpose(1, 0, 2)).reshape(g, -1)).reshape(g, m, 3)
-            M = 0.5 * qy.transpose(1, 2, 0)  # (m, 3, g)
-            if n:
-                M += parts["P"]
-            t = np.matmul(M, Yg)
-            out += t + _t(t)
+            out["Qgg"] = np.ascontiguousarray(Qg[:, 6 * n :])
         return out
 
-    def _pairs_by_point(self) -> tuple[np.ndarray, np.ndarray]:
-        """The observation pairs in point order (order, starts), kept on the structure."""
-        st = self.st
-        if "pair_point_order" not in st.cache:
-            st.cache["pair_point_order"] = _groups(st.obs_point[st.pair_a], st.n_pt)
-        return st.cache["pair_point_order"]
+    def _range_cofactors(self, Vinv: np.ndarray, sh: dict, p0: int, p1: int, pairs) -> dict:
+        """The cofactors of the points p0..p1 and the sums their observations need (point order).
 
-    def _yqeg(self, Vinv: np.ndarray, Qg: np.ndarray) -> np.ndarray:
-        """Σ over the observations of each point of Y_o Q[i_o, g] = V⁻¹ (W_eᵀ Q_eg)_p (m, 3, g): one sparse product."""
-        n, g = self.st.n_img, self.st.n_glob
-        weq = (self.we_sparse().T @ np.ascontiguousarray(Qg[:, : 6 * n].T)).reshape(-1, 3, g)
-        return np.matmul(Vinv, weq)
-
-    def _pair_cofactors(self, YT: np.ndarray, blocks, out: np.ndarray) -> None:
-        """out += Σ over observation pairs of a point of Y_aᵀ Q[i_a, i_b] Y_b (+ its transpose when i_a < i_b)."""
+        obs (c,): the observations; X (c, 6, 3) = Σ_b Q[i_o, i_b] Y_bᵀ over the observations b of o's
+        point (Y = V⁻¹ W_e per observation); Qpp (p1 − p0, 3, 3); Yg = W_gᵀ V⁻¹ and Cg = Q_gp (g, 3)
+        per point; loc the local point of each observation.
+        """
         st = self.st
-        oi = st.obs_image
-        order, starts = self._pairs_by_point()
-        Qb, pair_block = blocks
-        for q, loc, sg in _chunks(order, starts, _CHUNK // 4):
-            a, b = st.pair_a[q], st.pair_b[q]
-            ia, ib = oi[a], oi[b]
-            Qab = Qb[pair_block[q]]
-            h = np.matmul(Qab, _t(YT[b]))  # (c, 6, 3)
-            t = np.matmul(YT[a], h)  # (c, 3, 3)
-            off = ia < ib
-            t[off] += _t(t[off])
-            out[sg] += seg_outer(t.reshape(len(t), 1, 9), np.ones((len(t), 1, 1)), loc, len(sg)).reshape(-1, 3, 3)
+        n, g = (st.n_img if st.eo else 0), st.n_glob
+        lo, hi = int(st.pt_starts[p0]), int(st.pt_starts[p1])
+        t = np.diff(st.pt_starts[p0 : p1 + 1])
+        obs = st.pt_order[lo:hi]
+        loc = np.repeat(np.arange(p1 - p0), t)
+        pstart = st.pt_starts[p0 : p1 + 1] - lo
+        V = Vinv[p0:p1]
+        out = {"obs": obs, "loc": loc, "Qpp": V.copy(), "X": None, "Yg": None, "Cg": None}
+        if n and hi > lo:
+            bl, first = pairs
+            e0, e1 = int(first[p0]), int(first[p1])
+            YT = np.matmul(V.take(loc, axis=0), self.WeT.take(obs, axis=0))  # (c, 3, 6)
+            tk = np.repeat(t, t)
+            runs = np.concatenate([[0], np.cumsum(tk)])  # each observation: t pairs, its track's observations
+            src = np.arange(e1 - e0) - np.repeat(runs[:-1] - pstart[loc], tk)
+            X = _bsr_dot(sh["Qb"].take(bl[e0:e1], axis=0), src, runs, _t(YT))
+            out["X"] = X
+            out["Qpp"] += _bsr_dot(YT, np.arange(hi - lo), pstart, X)
+        if g:
+            Yg = np.matmul(_t(self.Wg[p0:p1]), V)  # (mc, g, 3)
+            mc = p1 - p0
+            qy = (sh["Qgg"] @ np.ascontiguousarray(Yg.transpose(1, 0, 2)).reshape(g, -1)).reshape(g, mc, 3)
+            qyT = qy.transpose(1, 2, 0)  # (Q_gg Y_g)ᵀ (mc, 3, g)
+            P = np.zeros((mc, 3, g))  # Σ_o Y_o Q[i_o, g] per point
+            if n and hi > lo:
+                P = _bsr_dot(YT, st.obs_image[obs], pstart, sh["Qeg"])
+            out["Cg"] = -_t(P + qyT)  # Q_gp = −Pᵀ − Q_gg Y_g
+            # Q_pp's share P Y_g + (P Y_g)ᵀ + Y_gᵀ Q_gg Y_g = M Y_g + (M Y_g)ᵀ with M = P + ½ (Q_gg Y_g)ᵀ
+            tg = np.matmul(P + 0.5 * qyT, Yg)
+            out["Qpp"] += tg + _t(tg)
+            out["Yg"] = Yg
+        return out
+
+    def _range_observation_cofactors(self, sh: dict, rc: dict) -> np.ndarray:
+        """a_o Qxx a_oᵀ (c, 2, 2) of the observations of one point range (``_range_cofactors``).
+
+        With a = [A | G | B] and Qxx symmetric, h = sym(L aᵀ), L = [A Q_ii | 2 A Q_ig + G Q_gg |
+        2 (A Q_ip + G Q_gp) + B Q_pp], where Q_ip = −X − Q_ig Y_g,pᵀ (image–point) and Q_gp = Cg.
+        """
+        st = self.st
+        n, g = (st.n_img if st.eo else 0), st.n_glob
+        obs, loc = rc["obs"], rc["loc"]
+        e, c = 6 * bool(n), len(obs)
+        a = np.empty((c, 2, e + g + 3))  # the design rows on the unknowns they touch
+        L = np.empty_like(a)
+        Bs = self.B.take(obs, axis=0)
+        a[:, :, e + g :] = Bs
+        K = np.zeros((c, 2, 3))  # A Q_ip + G Q_gp
+        if n:
+            As = self.A.take(obs, axis=0)
+            a[:, :, :6] = As
+            AQ = np.matmul(As, sh["Qi"].take(st.obs_image[obs], axis=0))  # [A Q_ii | A Q_ig]
+            L[:, :, :6] = AQ[:, :, :6]
+            K -= np.matmul(As, rc["X"])
+        if g:
+            G = self._camera_rows_of(obs)  # (c, 2, g)
+            a[:, :, e : e + g] = G
+            LG = sdot(G.reshape(-1, g), sh["Qgg"]).reshape(G.shape)
+            K += np.matmul(G, rc["Cg"].take(loc, axis=0))
+            if n:
+                Z = AQ[:, :, 6:]
+                LG += 2.0 * Z
+                K -= np.matmul(Z, rc["Yg"].take(loc, axis=0))
+            L[:, :, e : e + g] = LG
+        K *= 2.0
+        K += np.matmul(Bs, rc["Qpp"].take(loc, axis=0))
+        L[:, :, e + g :] = K
+        h = np.matmul(L, _t(a))
+        return 0.5 * (h + _t(h))
+
+    def point_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray:
+        """Q_pp = V⁻¹ + V⁻¹ W_pᵀ Qcc W_p V⁻¹ per point (m, 3, 3), from the Qcc blocks the point touches.
+
+        ``Q``: a ``cofactors`` object (image-pair blocks, rows of the camera-wide unknowns). Point by
+        point (in ranges): X_o = Σ_b Q[i_o, i_b] Y_bᵀ over the observations of the point, then
+        Σ_o Y_o X_o, plus the camera-wide share.
+        """
+        if Q.n == 0:
+            return Vinv.copy()
+        out = np.empty_like(Vinv)
+        sh = self._cofactor_shared(Vinv, Q)
+        pairs = self._track_pairs() if self.st.eo and self.st.n_img else None
+        for p0, p1 in self._point_ranges(None if pairs is None else pairs[1]):
+            out[p0:p1] = self._range_cofactors(Vinv, sh, p0, p1, pairs)["Qpp"]
+        return out
 
     def observation_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray:
         """a_o Qxx a_oᵀ (k, 2, 2) per observation o (its weighted design rows a_o = [A_o | G_o | B_o]).
 
-        Qxx is the full inverse with the points: Q_pp from ``point_cofactors``, the cross blocks
+        Qxx is the full inverse with the points: Q_pp as in ``point_cofactors``, the cross blocks
         Q_ip = −Σ_b Q[i, i_b] Y_bᵀ − Q_ig Y_g,pᵀ and Q_gp = −Σ_b Q_g,i_b Y_bᵀ − Q_gg Y_g,pᵀ over the
         observations b of the point (Y = V⁻¹ W blocks), so only the Qcc blocks of image pairs that
         share a point and the camera-wide rows are read. The redundancy numbers are 1 − diag.
         """
-        st = self.st
-        n, g, k, m = (st.n_img if st.eo else 0), st.n_glob, len(self.B), st.n_pt
-        oi, op, B = st.obs_image, st.obs_point, self.B
-        parts = self._cofactor_parts(Vinv, Q)
-        Qpp = self.point_cofactors(Vinv, Q, parts)
-        Yg, Qg = parts["Yg"], parts["Qg"]  # (m, g, 3), (g, 6n + g)
-        Qeg = np.ascontiguousarray(Qg[:, : 6 * n].T).reshape(n, 6, g) if g and n else None
-        Qgg = np.ascontiguousarray(Qg[:, 6 * n :]) if g else None
-        acc = np.zeros((k, 2, 3))  # A_o Σ_b Q[i_o, i_b] Y_bᵀ
-        Cg = None  # Q_gp (m, g, 3)
-        if n:
-            YT, A = parts["YT"], self.A  # (k, 3, 6)
-            order, starts = self._pairs_by_point()
-            Qb, pair_block = parts["blocks"]
-            for q, _, _ in _chunks(order, starts, _CHUNK // 4):
-                a, b = st.pair_a[q], st.pair_b[q]
-                ia, ib = oi[a], oi[b]
-                Qab = Qb[pair_block[q]]
-                t = np.matmul(A[a], np.matmul(Qab, _t(YT[b])))  # (c, 2, 3) for o = a
-                off = ia < ib  # the pair (b, a) is not listed: its term for o = b
-                tb = np.matmul(A[b[off]], np.matmul(_t(Qab[off]), _t(YT[a[off]])))
-                for idx, val in ((a, t), (b[off], tb)):
-                    u, loc = np.unique(idx, return_inverse=True)
-                    acc[u] += seg_outer(np.ones((len(idx), 1, 1)), val.reshape(-1, 1, 6), loc, len(u)).reshape(-1, 2, 3)
-            if g:
-                Cg = -_t(parts["P"])  # −Σ_o Q[g, i_o] Y_oᵀ per point
-        if g:
-            Cg = (np.zeros((m, g, 3)) if Cg is None else Cg) - np.matmul(Qgg, Yg)
-        Qdiag = Q.image_blocks(np.arange(n), np.arange(n)) if n else None
-        h = np.empty((k, 2, 2))
-        for s0 in range(0, k, _CHUNK):
-            sl = slice(s0, min(k, s0 + _CHUNK))
-            Bs, ps = B[sl], op[sl]
-            t = np.matmul(Bs, np.matmul(Qpp[ps], _t(Bs)))  # B Q_pp Bᵀ
-            cross = np.zeros((len(Bs), 2, 3))  # A Q_ip + G Q_gp, then times Bᵀ
-            if n:
-                As, ims = self.A[sl], oi[sl]
-                t += np.matmul(As, np.matmul(Qdiag[ims], _t(As)))
-                cross -= acc[sl]
-            if g:
-                G = self._camera_rows(sl, k)  # (c, 2, g)
-                t += np.matmul(G, np.matmul(Qgg, _t(G)))
-                cross += np.matmul(G, Cg[ps])
-                if n:
-                    ag = np.matmul(As, np.matmul(Qeg[ims], _t(G)))  # A Q_ig Gᵀ
-                    t += ag + _t(ag)
-                    cross -= np.matmul(As, np.matmul(Qeg[ims], Yg[ps]))
-            c2 = np.matmul(cross, _t(Bs))
-            h[sl] = t + c2 + _t(c2)
+        h = np.empty((len(self.B), 2, 2))
+        sh = self._cofactor_shared(Vinv, Q)
+        pairs = self._track_pairs() if self.st.eo and self.st.n_img else None
+        for p0, p1 in self._point_ranges(None if pairs is None else pairs[1]):
+            rc = self._range_cofactors(Vinv, sh, p0, p1, pairs)
+            h[rc["obs"]] = self._range_observation_cofactors(sh, rc)
         return h
+
+
+def _bsr_dot(blocks: np.ndarray, cols: np.ndarray, indptr: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Row sums of blocks_e x[cols_e]: blocks (nnz, r, c), row i's blocks indptr[i]..indptr[i + 1], x (·, c, q).
+
+    scipy's compiled block-sparse product (rows may be empty): no per-block temporaries, unlike a
+    batched matmul followed by a segment reduction. Result (len(indptr) − 1, r, q).
+    """
+    nnz, r, c = blocks.shape
+    rows, (n_x, _, q) = len(indptr) - 1, x.shape
+    it = np.int32 if max(nnz, n_x) < 2**31 - 1 else np.int64
+    M = sp.bsr_matrix((blocks, cols.astype(it, copy=False), indptr.astype(it, copy=False)), shape=(rows * r, n_x * c))
+    return (M @ np.ascontiguousarray(x).reshape(n_x * c, q)).reshape(rows, r, q)
