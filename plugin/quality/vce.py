@@ -318,7 +318,7 @@ def _factors(opt: VCEOptions, est: dict) -> dict:
     return {g: float(np.sqrt(q / r)) for g, (q, r, _) in est.items() if r >= opt.min_redundancy and q > 0}
 
 
-def _one_step_round(current: Block, masks: dict, aopt: AdjustOptions):
+def _one_step_round(current: Block, masks: dict, aopt: AdjustOptions, ws: Workspace):
     """(res, estimates, Q_pp of the control points) of a round that takes one Gauss-Newton step, or None.
 
     A re-weighting round starts at the previous solution, where the re-weighted problem is nearly
@@ -330,7 +330,7 @@ def _one_step_round(current: Block, masks: dict, aopt: AdjustOptions):
     """
     if current.prior_image.size:
         return None
-    step = gauss_newton_step(current, replace(aopt, covariance=False))
+    step = gauss_newton_step(current, replace(aopt, covariance=False), ws)
     if step is None or step.solve is None or abs(step.gain - 1.0) > 0.1:
         return None
     res = step.result
@@ -367,11 +367,11 @@ def estimate_variance_components(
         if not full:
             res, est, qpp = one_step
         elif polish or final:  # expected to be the last round: its covariance straight away
-            res, qpp = adjust(current, aopt), None
+            res, qpp = adjust(current, aopt, ws), None
             est = group_estimates(res, masks)
         else:
             # the covariance of the whole block only for the round that turns out to be the last
-            res = adjust(current, replace(aopt, covariance=False))
+            res = adjust(current, replace(aopt, covariance=False), ws)
             res, est, qpp = _round_estimates(res, masks, aopt, ws)
         settled = _settled(opt, est)
         if full and (settled or final) and res.cofactors is None:
@@ -400,7 +400,7 @@ def estimate_variance_components(
             obs_xy=block.obs_xy, control_xyz=block.control_xyz, prior_xyz=block.prior_xyz
         )
         if k + 1 < opt.max_rounds:
-            one_step = _one_step_round(current, masks, aopt)
+            one_step = _one_step_round(current, masks, aopt, ws)
     groups = []
     for g in masks:
         q, r, n = est[g]

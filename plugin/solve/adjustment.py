@@ -184,17 +184,20 @@ def _stop_status(opt: AdjustOptions, max_move: float, sigma_ref: float, step_sig
     return 0
 
 
-def adjust(block: Block, options: AdjustOptions | None = None) -> AdjustmentResult:
+def adjust(block: Block, options: AdjustOptions | None = None, workspace: Workspace | None = None) -> AdjustmentResult:
     """Adjust ``block``; refuse (DatumError / RankDeficientError) when it is not determinable.
 
     The Levenberg-Marquardt loop: the normal equations (``orthoap.solve.normal_equations``) give each damped
     step, the cost decides whether it is taken, and the precision (``orthoap.solve.precision``) is estimated
-    at the solution.
+    at the solution. ``workspace``: a caller's, to re-use the observation graph's structure over calls on
+    blocks with the same observations (its last normal equations are not re-used: they may be another
+    weighting's).
     """
     t0 = time.perf_counter()
     opt = options or AdjustOptions()
     block, layout, sigma_ref, w = _prepare(block, opt)
-    ws = Workspace()
+    ws = workspace if workspace is not None else Workspace()
+    ws.last = None  # not released: they may belong to the caller's earlier result
     normal = build_normal_equations(block, layout, w, ws)
     # The rank check runs on the undamped reduced matrix of the start values (and again for the
     # covariance); the first trial step is the undamped one from its factorisation.
@@ -346,17 +349,23 @@ class GaussNewtonStep:
     gain: float
 
 
-def gauss_newton_step(block: Block, options: AdjustOptions | None = None) -> GaussNewtonStep | None:
+def gauss_newton_step(
+    block: Block, options: AdjustOptions | None = None, workspace: Workspace | None = None
+) -> GaussNewtonStep | None:
     """One undamped step from ``block``'s state (a warm start, for example a re-weighted solution).
 
     None when the step does not reduce the cost or the reduced matrix cannot be factorised: the
     caller then runs ``adjust``. No rank check: the caller has adjusted a block of the same
-    observations with positive weights, whose normal matrix has the same null space.
+    observations with positive weights, whose normal matrix has the same null space. ``workspace``: as
+    for ``adjust``.
     """
     t0 = time.perf_counter()
     opt = options or AdjustOptions()
     block, layout, sigma_ref, w = _prepare(block, opt)
-    normal = build_normal_equations(block, layout, w)
+    ws = workspace if workspace is not None else Workspace()
+    ws.last = None
+    normal = build_normal_equations(block, layout, w, ws)
+    ws.last = None
     Vinv = normal.vinv(0.0)
     solve = None
     dc = np.zeros(0)
