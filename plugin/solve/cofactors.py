@@ -78,14 +78,32 @@ class SelectedCofactors:
     data: np.ndarray
     scale: np.ndarray | None = None  # the factor is of diag(s) S diag(s): S⁻¹ y = s ∘ solve(s ∘ y)
     _iperm: np.ndarray = field(init=False, repr=False)
-    _keys: np.ndarray = field(init=False, repr=False)
+    _lazy: dict = field(init=False, repr=False, default_factory=dict)  # index maps built on first use
 
     def __post_init__(self):
         n = len(self.perm)
         self._iperm = np.empty(n, np.int64)
         self._iperm[self.perm] = np.arange(n)
-        cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.indptr))
-        self._keys = cols * n + self.indices  # sorted: CSC order, rows sorted within a column
+
+    @property
+    def _keys(self) -> np.ndarray:
+        """column · n + row of every stored entry: sorted (CSC order, rows sorted within a column)."""
+        if "keys" not in self._lazy:
+            n = self.n
+            cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.indptr))
+            self._lazy["keys"] = cols * n + self.indices
+        return self._lazy["keys"]
+
+    @property
+    def _full_tail(self) -> int:
+        """t: the last t permuted unknowns have full rows in L, each column's last entries (0 if none).
+
+        The camera-wide unknowns couple every image, so the ordering puts them last with full rows:
+        their rows of Q are read straight from ``data`` (``rows``) instead of solving.
+        """
+        if "tail" not in self._lazy:
+            self._lazy["tail"] = _full_row_tail(self.indptr, self.indices)
+        return self._lazy["tail"]
 
     @property
     def n(self) -> int:
@@ -118,8 +136,14 @@ class SelectedCofactors:
         return self.take(ra, rb)[inv.ravel()]
 
     def rows(self, idx) -> np.ndarray:
-        """Full rows Q[idx, :] (len(idx), n) by solves with the factor."""
+        """Full rows Q[idx, :] (len(idx), n): from the selected inverse for rows it holds whole, else by solves."""
         idx = np.asarray(idx, dtype=np.int64)
+        n, t = self.n, self._full_tail
+        pi = self._iperm[idx]
+        if len(idx) and t and pi.min() >= n - t:
+            pj = self._iperm[None, :]
+            lo, hi = np.minimum(pi[:, None], pj), np.maximum(pi[:, None], pj)
+            return self.data[self.indptr[lo + 1] - (n - hi)]  # row hi is among column lo's last t entries
         e = np.zeros((self.n, len(idx)))
         e[idx, np.arange(len(idx))] = 1.0
         return self.dot(e).T
@@ -142,13 +166,18 @@ def _rescaled(q: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
     return q if scale is None else scale[:, None] * q * scale[None, :]
 
 
-def _ranges(starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
-    """The concatenation of arange(s, s + l) over (starts, lens)."""
-    lens = np.asarray(lens, np.int64)
-    if lens.size == 0:
-        return np.zeros(0, np.int64)
-    shift = np.asarray(starts, np.int64) - np.concatenate([[0], np.cumsum(lens)[:-1]])
-    return np.repeat(shift, lens) + np.arange(int(lens.sum()))
+def _full_row_tail(indptr: np.ndarray, indices: np.ndarray) -> int:
+    """The largest t with rows n − t … n − 1 the last entries of every column (those columns < n − t: all t)."""
+    n = len(indptr) - 1
+    cnt = np.diff(indptr)
+    tri = cnt == n - np.arange(n)  # columns j holding rows j … n − 1
+    t = int(np.argmin(tri[::-1])) if not tri.all() else n
+    ends = indptr[1 : n - t + 1]
+    for q in range(1, t + 1):  # rows n − q of every earlier column, from the last entry back
+        ok = (cnt[: n - t] >= q) & (indices[np.maximum(ends - q, 0)] == n - q)
+        if not ok.all():
+            return q - 1
+    return t
 
 
 def _supernodes(indptr: np.ndarray, indices: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -160,12 +189,35 @@ def _supernodes(indptr: np.ndarray, indices: np.ndarray, n: int) -> tuple[np.nda
     return starts, np.append(starts[1:], n)
 
 
+def _trapezoid(c: int, r: int) -> np.ndarray:
+    """Where a supernode's entries lie in its transposed panel (c, c + r): column j of L holds rows j, j + 1, …"""
+    return np.arange(c + r)[None, :] >= np.arange(c)[:, None]
+
+
+def _gather_zrr(zrr, R, owner, starts, panels, prow) -> None:
+    """Z_RR's lower triangle (rows and columns R) from the finished panels of the supernodes that own R."""
+    r = len(R)
+    own = owner[R]
+    cut = np.flatnonzero(np.diff(own)) + 1
+    for p0, p1 in zip(np.concatenate([[0], cut]), np.append(cut, r)):
+        a = own[p0]
+        loc = np.searchsorted(prow[a], R[p0:])
+        if not np.array_equal(prow[a].take(loc, mode="clip"), R[p0:]):
+            raise PatternError("the factor's pattern is not closed")
+        c0 = R[p0] - starts[a]
+        if R[p1 - 1] - R[p0] == p1 - 1 - p0:  # the columns are a range of the owner's
+            zrr[p0:, p0:p1] = panels[a].take(loc, axis=0)[:, c0 : c0 + p1 - p0]
+        else:
+            zrr[p0:, p0:p1] = panels[a][np.ix_(loc, R[p0:p1] - starts[a])]
+
+
 def selected_inverse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray) -> np.ndarray:
     """Z = (L Lᵀ)⁻¹ on the pattern of the lower CSC factor L (rows sorted, diagonal first), aligned with ``data``.
 
     Per supernode (columns C, rows R below it), from the last one back:
     G = L_RC L_CC⁻¹, Z_RC = −Z_RR G, Z_CC = L_CC⁻ᵀ L_CC⁻¹ − Gᵀ Z_RC, where Z_RR was
-    finished earlier (R lies in later supernodes; the pattern of L is closed).
+    finished earlier (R lies in later supernodes; the pattern of L is closed). Z_RR is gathered
+    as its lower triangle only (``dsymm`` reads that), each panel kept row-major for the gathers.
     """
     n = len(indptr) - 1
     if n == 0:
@@ -175,7 +227,7 @@ def selected_inverse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray) 
         raise PatternError("factor has no diagonal entry in some column")
     starts, ends = _supernodes(indptr, indices, n)
     owner = np.repeat(np.arange(len(starts)), ends - starts)
-    panels: list = [None] * len(starts)
+    panels: list = [None] * len(starts)  # Z of each finished supernode: (c + r, c), rows its row list
     prow: list = [None] * len(starts)
     out = np.empty_like(data)
     for k in range(len(starts) - 1, -1, -1):
@@ -184,34 +236,22 @@ def selected_inverse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray) 
         rows = indices[indptr[s] : indptr[s + 1]]
         R = rows[c:]
         r = len(R)
-        lens = cnt[s:e]
-        pos = _ranges(indptr[s:e], lens)
-        loc_r, loc_c = _ranges(np.arange(c), lens), np.repeat(np.arange(c), lens)
-        panel = np.zeros((c + r, c))
-        panel[loc_r, loc_c] = data[pos]
-        linv, info = sla.lapack.dtrtri(panel[:c], lower=1)
+        mask = _trapezoid(c, r)
+        lt = np.zeros((c, c + r))  # the supernode's columns of L as rows
+        lt[mask] = data[indptr[s] : indptr[e]]
+        linv, info = sla.lapack.dtrtri(lt[:, :c].T, lower=1)
         if info:
             raise PatternError(f"singular diagonal block in the factor (LAPACK info {info})")
-        linv = np.tril(linv)
         z = np.empty((c + r, c))
-        z[:c] = linv.T @ linv
+        z[:c] = linv.T @ linv  # dtrtri leaves the upper triangle of its zero input alone
         if r:
-            G = panel[c:] @ linv
+            G = sla.blas.dtrmm(1.0, linv, lt[:, c:].T, side=1, lower=1)  # L_RC L_CC⁻¹ (r, c)
             zrr = np.empty((r, r))
-            own = owner[R]
-            cut = np.flatnonzero(np.diff(own)) + 1
-            for p0, p1 in zip(np.concatenate([[0], cut]), np.append(cut, r)):
-                a = own[p0]
-                loc = np.searchsorted(prow[a], R[p0:])
-                if np.any(loc >= len(prow[a])) or not np.array_equal(prow[a][loc], R[p0:]):
-                    raise PatternError("the factor's pattern is not closed")
-                zrr[p0:, p0:p1] = panels[a][loc][:, R[p0:p1] - starts[a]]
-            zrr = np.tril(zrr) + np.tril(zrr, -1).T
-            zrc = -(zrr @ G)
-            z[c:] = zrc
-            z[:c] -= G.T @ zrc
+            _gather_zrr(zrr, R, owner, starts, panels, prow)
+            z[c:] = sla.blas.dsymm(-1.0, zrr.T, G, side=0, lower=0)  # −Z_RR G; zrr.T's upper = zrr's lower
+            z[:c] -= G.T @ z[c:]
         panels[k], prow[k] = z, rows
-        out[pos] = z[loc_r, loc_c]
+        out[indptr[s] : indptr[e]] = z.T[mask]
     return out
 
 
@@ -246,6 +286,7 @@ def cofactor_matrix(S, upper: bool = False, method: str = "auto", form: str = "a
         except PatternError:  # pragma: no cover - a backend whose factor pattern is not closed
             return DenseCofactors(_rescaled(f.inverse(), scale))
     if scale is not None:
-        cols = np.repeat(np.arange(n), np.diff(L.indptr))
-        z *= scale[perm[L.indices]] * scale[perm[cols]]
+        s = scale[perm]
+        z *= s[L.indices]
+        z *= np.repeat(s, np.diff(L.indptr))
     return SelectedCofactors(f, perm, L.indptr, L.indices, z, scale)
