@@ -134,3 +134,92 @@ def test_the_package_imports_no_scipy_stats():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+# ---------------------------------------------------------------- TS test: Jᵀ Z from the Jacobian blocks
+
+
+@pytest.fixture(scope="module")
+def adjusted_blocks(tmp_path_factory):
+    """Adjustments of one simulated block: one camera, and two cameras (images alternating)."""
+    from dataclasses import replace
+
+    from orthoap.adapters.gcp import read_ground_control
+    from orthoap.adapters.georef import GeorefOptions, georeference
+    from orthoap.adapters.synthetic import DroneSpec, drone_project
+    from orthoap.quality.adaptive import with_ap_set
+    from orthoap.solve.adjustment import AdjustOptions, adjust
+
+    p = drone_project(tmp_path_factory.mktemp("ts"), DroneSpec(strips=3, photos=8, n_targets=10, seed=3))
+    rec, arrays = read_model(p.model)
+    opt = GeorefOptions(check_names=tuple(p.check))
+    blk = with_ap_set(georeference(rec, read_ground_control(p.gcp), opt, arrays=arrays).block, "ebner12")
+    cam = blk.cameras[0]
+    two = blk.replace(
+        cameras=[cam, replace(cam, name="camera2")], image_camera=np.arange(blk.n_images, dtype=np.int64) % 2
+    )
+    return [adjust(b, AdjustOptions()) for b in (blk, two)]
+
+
+def _sparse_jt_z(ne, d, cols, c0, c1):
+    """The sparse products the block sums replace: Jcᵀ Z and Jpᵀ Z with Jc built."""
+    import scipy.sparse as sp
+
+    k = len(d)
+    rows = np.stack([2 * np.arange(k), 2 * np.arange(k) + 1])
+    sel = (cols >= c0) & (cols < c1)
+    Z = sp.csc_matrix((d.T[sel], (rows[sel], cols[sel] - c0)), shape=(2 * k, c1 - c0))
+    return (ne.Jc.T @ Z).toarray(), (ne.Jp.T @ Z).toarray()
+
+
+def _ratios_with_sparse_products(res, cell, n_cells, r):
+    """``_mean_variance_ratios`` as it was: Z sparse, Jcᵀ Z and Jpᵀ Z by sparse products."""
+    import scipy.sparse as sp
+
+    prec, blk = res.precision, res.block
+    ne, Vinv = prec.normal, prec.Vinv
+    k, m = blk.n_obs, len(Vinv)
+    d = blk.obs_sigma / res.sigma_ref
+    n_col = 2 * n_cells
+    obs = np.arange(k)
+    rows = np.concatenate([2 * obs, 2 * obs + 1])
+    cols = np.concatenate([cell, n_cells + cell])
+    Z = sp.csc_matrix((np.concatenate([d[:, 0], d[:, 1]]), (rows, cols)), shape=(2 * k, n_col))
+    zz = np.bincount(cols, weights=np.concatenate([d[:, 0], d[:, 1]]) ** 2, minlength=n_col)
+    num = np.bincount(cols, weights=np.concatenate([r[:, 0] * d[:, 0] ** 2, r[:, 1] * d[:, 1] ** 2]), minlength=n_col)
+    p = (ne.Jp.T @ Z).toarray()
+    vp = np.matmul(Vinv, p.reshape(m, 3, -1)).reshape(3 * m, -1)
+    y = (ne.Jc.T @ Z).toarray() - ne.W @ vp
+    qy = prec.Qcc.dot(y).reshape(y.shape)
+    q = zz - np.sum(y * qy, axis=0) - np.sum(p * vp, axis=0)
+    return np.where(q > 0, num / np.where(q > 0, q, 1.0), np.nan).reshape(2, n_cells).T
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["one camera", "two cameras"])
+def test_block_sums_equal_the_sparse_products(adjusted_blocks, which):
+    from orthoap.quality.statistics import _jacobian_t_groups, _sub_areas
+
+    res = adjusted_blocks[which]
+    ne = res.precision.normal
+    assert len(ne.blocks.cams) == which + 1
+    cell = _sub_areas(res, 3)
+    cols = np.stack([cell, 9 + cell])
+    d = res.block.obs_sigma / res.sigma_ref
+    for c0, c1 in ((0, 18), (0, 5), (5, 12), (12, 18), (3, 4)):
+        y, p = _jacobian_t_groups(ne.blocks, d, cols, c0, c1)
+        y0, p0 = _sparse_jt_z(ne, d, cols, c0, c1)
+        assert np.array_equal(y, y0) and np.array_equal(p, p0), (c0, c1)
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["one camera", "two cameras"])
+def test_ts_ratios_equal_the_sparse_form(adjusted_blocks, which):
+    from orthoap.quality.statistics import _mean_variance_ratios, _sub_areas, redundancy_numbers
+
+    res = adjusted_blocks[which]
+    r = redundancy_numbers(res)
+    for k in (1, 3, 5):
+        cell = _sub_areas(res, k)
+        new, old = _mean_variance_ratios(res, cell, k * k, r), _ratios_with_sparse_products(res, cell, k * k, r)
+        # the same sums; on small blocks numpy gives the old y - W vp another memory layout (it reuses a
+        # temporary only from 256 KiB on), so the column sums after it round differently: 1e-13 here
+        np.testing.assert_allclose(new, old, rtol=1e-11, atol=0)

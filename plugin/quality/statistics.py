@@ -222,35 +222,97 @@ def _sub_areas(res: AdjustmentResult, k: int) -> np.ndarray:
     return u * k + v
 
 
+def _owner_sums(J: np.ndarray, owner: np.ndarray, cols: np.ndarray, n_owner: int, n_col: int) -> np.ndarray:
+    """(w · n_owner, n_col), Fortran order: at row w · owner + i, column c, the sum of J[:, i] (J (R, w))
+    over the rows with that owner and column (one bincount: each sum runs in row order)."""
+    w = J.shape[1]
+    key = (cols * (w * n_owner) + owner * w)[:, None] + np.arange(w)
+    sums = np.bincount(key.ravel(), weights=J.ravel(), minlength=w * n_owner * n_col)
+    return sums.reshape(n_col, w * n_owner).T
+
+
+def _jacobian_t_groups(bs, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Jcᵀ Z, Jpᵀ Z) for the columns c0:c1 of Z from the Jacobian blocks (``solve.linalg.BlockSchur``).
+
+    Z (2k, n_col) has d[o, a] in row 2o + a, column cols[a, o]: one entry a row, so Jᵀ Z sums Jacobian
+    rows per unknown's owner (point, image, camera) and column, without the sparse Jc (building it
+    costs more than the sums); each sum runs over the rows in order, as the sparse product's does.
+    Jc's columns as in ``BlockSchur.jc_dot``: 6 per image, then the camera-wide unknowns. Both in
+    Fortran order, as scipy's dense form of a CSC product (the sparse path).
+    """
+    st = bs.st
+    k = len(st.obs_image)
+    n, m, g = (st.n_img if st.eo else 0), st.n_pt, st.n_glob
+    nc = c1 - c0
+    flat = ((cols >= c0) & (cols < c1)).T.ravel()  # the rows 2o + a of Z in these columns
+    rows = slice(None) if flat.all() else np.flatnonzero(flat)
+    col = cols.T.ravel()[rows] - c0
+    dd = d.reshape(2 * k, 1)[rows]
+    p = _owner_sums(bs.B.reshape(2 * k, 3)[rows] * dd, np.repeat(st.obs_point, 2)[rows], col, m, nc)
+    y = np.zeros((6 * n + g, nc), order="F")
+    if n:
+        y[: 6 * n] = _owner_sums(bs.A.reshape(2 * k, 6)[rows] * dd, np.repeat(st.obs_image, 2)[rows], col, n, nc)
+    for a in (0, 1):
+        obs = np.flatnonzero((cols[a] >= c0) & (cols[a] < c1))
+        col_a, d_a = cols[a, obs] - c0, d[obs, a, None]
+        for cb in bs.cams:
+            J, local = (cb.jx, cb.cx) if a == 0 else (cb.jy, cb.cy)
+            own, hit = _camera_rows(cb.obs, obs, k)
+            y[6 * n + cb.col + local] += _owner_sums(J[own] * d_a[hit], 0, col_a[hit], 1, nc)
+    return y, p
+
+
+def _camera_rows(cam_obs: np.ndarray, obs: np.ndarray, k: int):
+    """(rows of the camera's blocks, positions in ``obs``) of the observations ``obs`` the camera holds.
+
+    ``cam_obs`` ascending, as ``CameraBlock.obs``; slices when the camera holds all k observations.
+    """
+    if len(cam_obs) == k:
+        return (slice(None), slice(None)) if len(obs) == k else (obs, slice(None))
+    if not len(cam_obs):
+        return obs[:0], obs[:0]
+    own = np.searchsorted(cam_obs, obs)
+    hit = np.flatnonzero(cam_obs[np.minimum(own, len(cam_obs) - 1)] == obs)
+    return own[hit], hit
+
+
+def _jacobian_t_z(ne, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Jcᵀ Z, Jpᵀ Z) (dense) for the columns c0:c1 of Z: d[o, a] in row 2o + a, column cols[a, o]."""
+    bs = getattr(ne, "blocks", None)
+    if bs is not None:
+        return _jacobian_t_groups(bs, d, cols, c0, c1)
+    k = len(d)
+    rows = np.stack([2 * np.arange(k), 2 * np.arange(k) + 1])
+    sel = (cols >= c0) & (cols < c1)
+    Z = sp.csc_matrix((d.T[sel], (rows[sel], cols[sel] - c0)), shape=(2 * k, c1 - c0))
+    return (ne.Jc.T @ Z).toarray(), (ne.Jp.T @ Z).toarray()
+
+
 def _mean_variance_ratios(res: AdjustmentResult, cell: np.ndarray, n_cells: int, r: np.ndarray) -> np.ndarray:
     """Σ rᵢ dᵢ² / (d_gᵀ Q_ṽṽ d_g) of every sub-area g and axis (n_cells, 2) (1 for uncorrelated residuals).
 
     d: σᵢ/σ_ref, so zᵀ Q_ṽṽ z is the variance factor of the sum of the raw residuals of the group;
     zᵀ Q_ṽṽ z = zᵀz − yᵀ Qcc y − pᵀ V⁻¹ p with p = Jpᵀz, y = Jcᵀz − W V⁻¹ p. All groups at once:
-    the z of the groups are the columns of one sparse matrix, Qcc y one multi-column solve
+    the z of the groups are the columns of one matrix Z, Qcc y one multi-column solve
     (in pieces of columns on large blocks, to bound the dense Jpᵀ Z).
     """
     prec, blk = res.precision, res.block
     ne, Vinv = prec.normal, prec.Vinv
-    k = blk.n_obs
     m = len(Vinv)
     d = blk.obs_sigma / res.sigma_ref  # (k, 2)
     n_col = 2 * n_cells
-    obs = np.arange(k)
-    rows = np.concatenate([2 * obs, 2 * obs + 1])
-    cols = np.concatenate([cell, n_cells + cell])  # column: axis * n_cells + sub-area
-    Z = sp.csc_matrix((np.concatenate([d[:, 0], d[:, 1]]), (rows, cols)), shape=(2 * k, n_col))
-    zz = np.bincount(cols, weights=np.concatenate([d[:, 0], d[:, 1]]) ** 2, minlength=n_col)
-    num = np.bincount(cols, weights=np.concatenate([r[:, 0] * d[:, 0] ** 2, r[:, 1] * d[:, 1] ** 2]), minlength=n_col)
+    cols = np.stack([cell, n_cells + cell])  # (2, k) column of each observation's x and y: axis * n_cells + cell
+    zz = np.bincount(cols.ravel(), weights=d.T.ravel() ** 2, minlength=n_col)
+    num = np.bincount(cols.ravel(), weights=(r * d**2).T.ravel(), minlength=n_col)
     q = np.empty(n_col)
     step = max(1, min(n_col, (1 << 24) // max(3 * m, 1)))  # pieces of Jpᵀ Z of at most 128 MB
     for c0 in range(0, n_col, step):
-        zc = Z[:, c0 : c0 + step]
-        p = (ne.Jp.T @ zc).toarray()  # (3m, c)
+        c1 = min(n_col, c0 + step)
+        y, p = _jacobian_t_z(ne, d, cols, c0, c1)  # Jcᵀ Z (n, c), Jpᵀ Z (3m, c), Fortran order
         vp = np.matmul(Vinv, p.reshape(m, 3, -1)).reshape(3 * m, -1)
-        y = (ne.Jc.T @ zc).toarray() - ne.W @ vp
+        y -= ne.W @ vp
         qy = prec.Qcc.dot(y).reshape(y.shape)
-        q[c0 : c0 + step] = zz[c0 : c0 + step] - np.sum(y * qy, axis=0) - np.sum(p * vp, axis=0)
+        q[c0:c1] = zz[c0:c1] - np.sum(y * qy, axis=0) - np.sum(p * vp, axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
         out = np.where(q > 0, num / np.where(q > 0, q, 1.0), np.nan)
     return out.reshape(2, n_cells).T
