@@ -223,3 +223,44 @@ def test_ts_ratios_equal_the_sparse_form(adjusted_blocks, which):
         # the same sums; on small blocks numpy gives the old y - W vp another memory layout (it reuses a
         # temporary only from 256 KiB on), so the column sums after it round differently: 1e-13 here
         np.testing.assert_allclose(new, old, rtol=1e-11, atol=0)
+
+
+# ---------------------------------------------------------------- doming: one design for every AP's fit
+
+
+def _fit_dome_alone(xy, dz, centre, R):
+    """``fit_dome`` as it was, every fit on its own design."""
+    ok = np.isfinite(dz) & np.isfinite(xy).all(axis=1)
+    xy, dz = xy[ok], dz[ok]
+    n = len(dz)
+    out = {"amplitude": None, "sigma": None, "n": int(n)}
+    if n < 5 or not np.isfinite(R):
+        return out
+    d = xy - centre
+    A = np.column_stack([np.sum(d**2, axis=1), d[:, 0], d[:, 1], np.ones(n)])
+    scale = np.array([1.0 / R**2, 1.0 / R, 1.0 / R, 1.0])
+    As = A * scale
+    coef = np.linalg.lstsq(As, dz, rcond=None)[0] * scale
+    resid = dz - A @ coef
+    sig_a = np.sqrt(float(resid @ resid) / (n - 4) * np.linalg.inv(As.T @ As)[0, 0]) * scale[0]
+    out.update(
+        amplitude=float(coef[0] * R**2),
+        sigma=float(sig_a * R**2),
+        a=float(coef[0]),
+        tilt={"x": float(coef[1]), "y": float(coef[2])},
+        offset=float(coef[3]),
+        rms=float(np.sqrt(np.mean(resid**2))),
+    )
+    return out
+
+
+def test_fit_domes_equal_the_fits_one_by_one():
+    from orthoap.quality.doming import fit_domes
+
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(-100, 100, (500, 2))
+    centre, R = np.array([3.0, -2.0]), 90.0
+    dzs = [1e-4 * np.sum((xy - centre) ** 2, axis=1) * s + rng.normal(0, 0.01, 500) for s in (1.0, -0.5, 2.0)]
+    dzs[1][7] = np.nan  # its own design
+    dzs.append(np.full(500, np.nan))  # no point left
+    assert fit_domes(xy, dzs, centre, R) == [_fit_dome_alone(xy, dz, centre, R) for dz in dzs]

@@ -37,6 +37,7 @@ __all__ = [
     "footprint_radius",
     "dome_geometry",
     "fit_dome",
+    "fit_domes",
     "check_point_dome",
     "dome_between",
     "per_ap_dome",
@@ -76,23 +77,46 @@ def dome_geometry(blk) -> tuple[np.ndarray, float]:
 
 def fit_dome(xy: np.ndarray, dz: np.ndarray, centre: np.ndarray, R: float) -> dict:
     """Least-squares fit of a r² + tilts + offset to dz at xy; {amplitude, sigma, a, tilt, offset, n, rms}."""
+    return fit_domes(xy, [dz], centre, R)[0]
+
+
+def fit_domes(xy: np.ndarray, dzs: list, centre: np.ndarray, R: float) -> list[dict]:
+    """``fit_dome`` of each height field in ``dzs`` at the same xy: the design built once where they share it."""
     xy = np.asarray(xy, float)
-    dz = np.asarray(dz, float)
-    ok = np.isfinite(dz) & np.isfinite(xy).all(axis=1)
-    xy, dz = xy[ok], dz[ok]
-    n = len(dz)
-    out = {"amplitude": None, "sigma": None, "n": int(n)}
+    ok_xy = np.isfinite(xy).all(axis=1)
+    shared = None
+    out = []
+    for dz in dzs:
+        dz = np.asarray(dz, float)
+        ok = np.isfinite(dz) & ok_xy
+        if shared is None or not np.array_equal(ok, shared[0]):
+            shared = (ok, _dome_design(xy[ok], centre, R))
+        out.append(_fit_one(dz[ok], shared[1], R))
+    return out
+
+
+def _dome_design(xy: np.ndarray, centre: np.ndarray, R: float) -> tuple | None:
+    """(A, scaled A, scale, (scaled AᵀA)⁻¹) of the dome surface at xy; None with fewer than 5 points or no R."""
+    n = len(xy)
     if n < 5 or not np.isfinite(R):
-        return out
+        return None
     d = xy - centre
     A = np.column_stack([np.sum(d**2, axis=1), d[:, 0], d[:, 1], np.ones(n)])
     scale = np.array([1.0 / R**2, 1.0 / R, 1.0 / R, 1.0])  # conditioning: unknowns per R
     As = A * scale
+    return A, As, scale, np.linalg.inv(As.T @ As)
+
+
+def _fit_one(dz: np.ndarray, design: tuple | None, R: float) -> dict:
+    n = len(dz)
+    out = {"amplitude": None, "sigma": None, "n": int(n)}
+    if design is None:
+        return out
+    A, As, scale, N_inv = design
     coef_s, *_ = np.linalg.lstsq(As, dz, rcond=None)
     coef = coef_s * scale
     resid = dz - A @ coef
     s2 = float(resid @ resid) / (n - 4)
-    N_inv = np.linalg.inv(As.T @ As)
     sig_a = np.sqrt(s2 * N_inv[0, 0]) * scale[0]
     out.update(
         amplitude=float(coef[0] * R**2),
@@ -105,8 +129,13 @@ def fit_dome(xy: np.ndarray, dz: np.ndarray, centre: np.ndarray, R: float) -> di
     return out
 
 
-def check_point_dome(res: AdjustmentResult, min_points: int = MIN_CHECK) -> dict | None:
-    """The surface fitted to the check points' height errors (adjusted − known); None with fewer than ``min_points``."""
+def check_point_dome(
+    res: AdjustmentResult, min_points: int = MIN_CHECK, geometry: tuple[np.ndarray, float] | None = None
+) -> dict | None:
+    """The surface fitted to the check points' height errors (adjusted − known); None with fewer than ``min_points``.
+
+    ``geometry``: the block's ``dome_geometry`` when the caller has it.
+    """
     blk = res.block
     if blk.meta.get("check_axes") == "xy":
         return None
@@ -114,7 +143,7 @@ def check_point_dome(res: AdjustmentResult, min_points: int = MIN_CHECK) -> dict
     good = np.isfinite(dz)
     if good.sum() < min_points:
         return None
-    centre, R = dome_geometry(blk)
+    centre, R = dome_geometry(blk) if geometry is None else geometry
     f = fit_dome(blk.X[blk.check_point[good], :2], dz[good], centre, R)
     return {"amplitude": f["amplitude"], "sigma": f["sigma"], "n": f["n"], "rms_z": float(np.sqrt(np.mean(dz**2)))}
 
@@ -137,8 +166,11 @@ def dome_between(without: AdjustmentResult, with_aps: AdjustmentResult, source: 
     }
 
 
-def per_ap_dome(res: AdjustmentResult) -> list[dict]:
-    """Predicted dome per AP (module docstring); [] without APs or covariance."""
+def per_ap_dome(res: AdjustmentResult, geometry: tuple[np.ndarray, float] | None = None) -> list[dict]:
+    """Predicted dome per AP (module docstring); [] without APs or covariance.
+
+    ``geometry``: the block's ``dome_geometry`` when the caller has it.
+    """
     blk = res.block
     lay = res.layout
     idx = [
@@ -153,10 +185,10 @@ def per_ap_dome(res: AdjustmentResult) -> list[dict]:
 
     shifts = ground_shifts(res, [i for _, _, i in idx], np.ones(len(idx)))  # per unit b_k
     tie = _tie(blk)
-    centre, R = dome_geometry(blk)
+    centre, R = dome_geometry(blk) if geometry is None else geometry
+    fits = fit_domes(blk.X[tie, :2], [shifts[k][tie, 2] for k in range(len(idx))], centre, R)
     out = []
-    for k, (j, name, _) in enumerate(idx):
-        f = fit_dome(blk.X[tie, :2], shifts[k][tie, 2], centre, R)
+    for (j, name, _), f in zip(idx, fits):
         cam = blk.cameras[j]
         value = float(cam.ap_values[cam.ap.names.index(name)])
         per = f["amplitude"]
@@ -195,15 +227,16 @@ def second_adjustment(
 
 def doming(res: AdjustmentResult, between: dict | None = None) -> dict:
     """The JSON ``doming`` section: geometry, check points, per AP, and ``between`` (``dome_between``) if given."""
-    centre, R = dome_geometry(res.block)
+    geometry = dome_geometry(res.block)
+    centre, R = geometry
     out = {
         "amplitude": None,
         "sigma": None,
         "centre": [float(v) for v in centre],
         "R": float(R) if np.isfinite(R) else None,
         "source": "not computed: --doming runs the second adjustment it needs",
-        "check_points": check_point_dome(res),
-        "per_ap": per_ap_dome(res),
+        "check_points": check_point_dome(res, geometry=geometry),
+        "per_ap": per_ap_dome(res, geometry),
         "units": res.block.ground_units,
         "surface": "dz = a r² + tilts + offset, r from the centroid of the projection centres; amplitude = a R², "
         "R = √(footprint area / π) (convex hull of the tie points); positive: dome, negative: bowl",
