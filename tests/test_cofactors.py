@@ -115,7 +115,7 @@ def test_covariance_as_a_separate_call_equals_the_one_in_adjust(pair):
     )
     opt = AdjustOptions(cofactors="dense", covariance=False)
     bare = adjust(blk, opt)
-    assert bare.cofactors is None and bare.point_cov is None and bare.precision is None
+    assert bare.cofactors is None and bare.point_cov is None  # precision: at most the normal equations, not inverted
     assert bare.sigma0 == pytest.approx(dense.sigma0, rel=1e-12)
     full = covariance(bare, opt)
     np.testing.assert_allclose(full.point_cov, dense.point_cov, rtol=1e-8, atol=1e-10 * np.abs(dense.point_cov).max())

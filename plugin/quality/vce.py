@@ -294,8 +294,10 @@ def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws
     if res.block.prior_image.size:
         res = covariance(res, aopt)
         return res, group_estimates(res, masks), None
-    normal = build_normal_equations(res.block, res.layout, observation_weights(res.block, res.sigma_ref), ws)
-    ws.last = None  # only the structure is shared between rounds
+    normal = res.precision.normal if res.precision is not None else None  # one step back (REUSE_STEP_SIGMA)
+    if normal is None:
+        normal = build_normal_equations(res.block, res.layout, observation_weights(res.block, res.sigma_ref), ws)
+        ws.last = None  # only the structure is shared between rounds
     Vinv = inv3(normal.V)
     res = replace(res, precision=Precision(res.layout, res.sigma0, normal, Vinv=Vinv, point_ids=res.block.point_ids))
     if not res.layout.n:

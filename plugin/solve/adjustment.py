@@ -104,9 +104,10 @@ class AdjustmentResult:
     residuals : (n_obs, 2) v = adjusted − measured, image units
     normalised_residuals : (n_obs, 2) v / σ_a-priori
     control_residuals : (n_control, 3) adjusted − given, ground units
-    precision : σ and covariances by name or id (``orthoap.solve.precision.Precision``), or None without
-        covariance; ``cofactors`` (Qcc of the reduced unknowns) and ``point_cov`` ((n_pt, 3, 3) σ0² Q
-        of every object point, ground units²) are its fields, read through
+    precision : σ and covariances by name or id (``orthoap.solve.precision.Precision``); without
+        covariance None or only the normal equations (not inverted: what ``covariance`` starts from);
+        ``cofactors`` (Qcc of the reduced unknowns) and ``point_cov`` ((n_pt, 3, 3) σ0² Q of every object
+        point, ground units²) are its fields, read through
     options : the options the adjustment ran with; solver : the backend that solved the reduced
         system ("dense", "sparse" (SuperLU) or "cholmod")
     """
@@ -260,11 +261,11 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
             max_move / sigma_ref,
         )
         status = _stop_status(opt, max_move, sigma_ref, step_sigma, damped, rel)
+        if status and step_sigma <= REUSE_STEP_SIGMA:
+            break  # the precision from the normal equations one step back (REUSE_STEP_SIGMA)
         if status and not opt.covariance:
             normal = None  # converged: the normal equations at the solution are left to ``covariance``
             break
-        if status and step_sigma <= REUSE_STEP_SIGMA:
-            break  # the precision from the normal equations one step back (REUSE_STEP_SIGMA)
         same = ws.recall(state)
         if same is None:
             ws.release()  # the previous normal equations are this loop's alone: free them before the next
@@ -277,7 +278,7 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
     precision = None
     if opt.covariance:
         precision = estimate_precision(normal, layout, opt, sigma0, state.point_ids, checked)
-    elif normal is not None:  # not converged: the normal equations of the last state, not inverted
+    elif normal is not None:  # not inverted: of the last state (not converged) or one step back (REUSE_STEP_SIGMA)
         precision = Precision(layout, sigma0, normal, Vinv=inv3(normal.V), point_ids=state.point_ids)
     return _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0)
 
