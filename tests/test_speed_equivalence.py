@@ -264,3 +264,41 @@ def test_fit_domes_equal_the_fits_one_by_one():
     dzs[1][7] = np.nan  # its own design
     dzs.append(np.full(500, np.nan))  # no point left
     assert fit_domes(xy, dzs, centre, R) == [_fit_dome_alone(xy, dz, centre, R) for dz in dzs]
+
+
+# ---------------------------------------------------------------- jsonable: exact plain types first
+
+
+def _jsonable_as_it_was(x):
+    if isinstance(x, dict):
+        return {k: _jsonable_as_it_was(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable_as_it_was(v) for v in x]
+    if isinstance(x, np.ndarray):
+        if x.dtype.kind in "biu" or (x.dtype.kind == "f" and np.isfinite(x).all()):
+            return x.tolist()
+        return _jsonable_as_it_was(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return None if not np.isfinite(x) else float(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def test_jsonable_gives_what_it_gave():
+    import json
+
+    from orthoap.report.results import jsonable
+
+    class Sub(float):
+        pass
+
+    values = [np.float32(1.5), np.float64(np.nan), np.inf, -np.inf, float("nan"), 2.5, Sub(3.5), np.int64(3), 3, True]
+    values += [np.bool_(False), None, "s", (1, 2.0, np.nan), np.array([1.0, np.nan]), np.array([[1, 2]])]
+    values += [np.array(["a", 1.0], dtype=object), np.array(2.0), np.array([np.inf], np.float32), {"a": [{"b": ()}]}]
+    nested = {"values": values, "rows": [{"x": v, 3: [v, v]} for v in values]}
+    new, old = jsonable(nested), _jsonable_as_it_was(nested)
+    assert json.dumps(new) == json.dumps(old)
+    assert [type(v) for v in new["values"]] == [type(v) for v in old["values"]]

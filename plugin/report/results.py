@@ -7,6 +7,7 @@ Keys carry their units (``_m``, ``_deg``, ``_arcmin``) or state them in
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
@@ -27,8 +28,25 @@ __all__ = ["SCHEMA_VERSION", "result_to_dict", "write_json", "jsonable"]
 SCHEMA_VERSION = "1.1"  # 1.1: variance_components, vce, control_fit, cross_validation, ap effects, ts.practical
 
 
+_PLAIN = frozenset({int, str, bool, type(None)})  # returned as they are
+
+
 def jsonable(x):
     """numpy types → plain JSON types, non-finite floats → None."""
+    t = type(x)  # the exact types first: most of a result is plain floats, strings, dicts and lists
+    if t is float:
+        return x if math.isfinite(x) else None
+    if t in _PLAIN:
+        return x
+    if t is dict:
+        return {k: jsonable(v) for k, v in x.items()}
+    if t is list:
+        return [jsonable(v) for v in x]
+    return _jsonable_other(x)
+
+
+def _jsonable_other(x):
+    """``jsonable`` of everything but the exact plain types: numpy values and arrays, subclasses, tuples."""
     if isinstance(x, dict):
         return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
