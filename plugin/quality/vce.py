@@ -401,6 +401,7 @@ def estimate_variance_components(
         current = _rescale(res.block, masks, factors).replace(
             obs_xy=block.obs_xy, control_xyz=block.control_xyz, prior_xyz=block.prior_xyz
         )
+        res = replace(res, precision=None)  # this round's normal equations go before the next round's are built
         if k + 1 < opt.max_rounds:
             one_step = _one_step_round(current, masks, aopt, ws)
     groups = []
