@@ -210,7 +210,7 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
     lam = opt.initial_damping
     status, it = 0, 0
     history = []
-    state = block
+    state, r_state = block, None
     for it in range(1, opt.max_iterations + 1):
         accepted = False
         while lam <= 1e12:
@@ -223,7 +223,7 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
                 name_rank_defect(normal, layout, opt.rank_tol, opt.solver)
                 raise
             trial = _apply(state, layout, dc, dp)
-            new_cost, _ = weighted_cost(trial, w)
+            new_cost, r_trial = weighted_cost(trial, w)
             if np.isfinite(new_cost) and new_cost <= cost:
                 accepted = True
                 break
@@ -237,7 +237,7 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
         step_n = max(float(dc @ normal.gc) + float(np.sum(dp * normal.gp)), 0.0)
         rel = (cost - new_cost) / max(cost, 1e-300)
         damped = lam > 1e-4  # a strongly damped step is short by construction: it proves nothing
-        state, cost = trial, new_cost
+        state, cost, r_state = trial, new_cost, r_trial
         lam = max(lam / 10.0, 1e-12)
         s0 = float(np.sqrt(cost / red)) if red > 0 else float("nan")
         step_sigma = float(np.sqrt(step_n) / s0) if s0 > 0 else 0.0
@@ -280,7 +280,8 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
         precision = estimate_precision(normal, layout, opt, sigma0, state.point_ids, checked)
     elif normal is not None:  # not inverted: of the last state (not converged) or one step back (REUSE_STEP_SIGMA)
         precision = Precision(layout, sigma0, normal, Vinv=inv3(normal.V), point_ids=state.point_ids)
-    return _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0)
+    v = r_state / w.obs if r_state is not None else None
+    return _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0, v)
 
 
 def _prepare(block: Block, opt: AdjustOptions) -> tuple[Block, Layout, float, Weights]:
@@ -303,9 +304,9 @@ def _prepare(block: Block, opt: AdjustOptions) -> tuple[Block, Layout, float, We
     return block, layout, sigma_ref, observation_weights(block, sigma_ref)
 
 
-def _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0):
-    """The ``AdjustmentResult`` of ``state`` (the adjusted ``block``)."""
-    v = predict(state).xy - block.obs_xy
+def _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0, v=None):
+    """The ``AdjustmentResult`` of ``state`` (the adjusted ``block``); ``v``: its residuals when known."""
+    v = predict(state).xy - block.obs_xy if v is None else v
     ctl = state.X[block.control_point] - block.control_xyz if block.control_point.size else np.zeros((0, 3))
     return AdjustmentResult(
         block=state,
@@ -379,7 +380,7 @@ def gauss_newton_step(
         return None
     dp = normal.back(dc, Vinv) if layout.n else np.einsum("pab,pb->pa", Vinv, normal.gp)
     trial = _apply(block, layout, dc, dp)
-    new_cost, _ = weighted_cost(trial, w)
+    new_cost, r_trial = weighted_cost(trial, w)
     pred = float(dc @ normal.gc) + float(np.sum(dp * normal.gp))
     if not (np.isfinite(new_cost) and new_cost <= normal.cost):
         return None
@@ -390,7 +391,7 @@ def gauss_newton_step(
     sigma0 = float(np.sqrt(new_cost / red)) if red > 0 else float("nan")
     rel = (normal.cost - new_cost) / max(normal.cost, 1e-300)
     history = [{"iteration": 1, "sigma0": sigma0, "cost": new_cost, "damping": 0.0, "relative_cost_change": rel}]
-    res = _result(block, trial, opt, layout, 0, 1, sigma0, sigma_ref, n_obs, n_unk, None, history, t0)
+    res = _result(block, trial, opt, layout, 0, 1, sigma0, sigma_ref, n_obs, n_unk, None, history, t0, r_trial / w.obs)
     return GaussNewtonStep(res, normal, Vinv, solve, float(gain))
 
 
