@@ -302,3 +302,36 @@ def test_jsonable_gives_what_it_gave():
     new, old = jsonable(nested), _jsonable_as_it_was(nested)
     assert json.dumps(new) == json.dumps(old)
     assert [type(v) for v in new["values"]] == [type(v) for v in old["values"]]
+
+
+# ---------------------------------------------------------------- AP effects: tie points by mask, stats at once
+
+
+def test_tie_points_as_they_were():
+    from types import SimpleNamespace
+
+    from orthoap.quality.ap_effect import tie_points
+
+    def as_it_was(blk):
+        tie = np.ones(blk.n_points, bool)
+        tie[blk.control_point] = False
+        if tie[np.setdiff1d(np.arange(blk.n_points), blk.check_point)].any():
+            tie[blk.check_point] = False
+        return tie
+
+    cases = [(6, [0, 1], [2, 3]), (4, [0, 1], [2, 3]), (3, [], [0, 1, 2]), (5, [4], []), (0, [], [])]
+    for n, control, check in cases:
+        blk = SimpleNamespace(n_points=n, control_point=np.array(control, int), check_point=np.array(check, int))
+        assert np.array_equal(tie_points(blk), as_it_was(blk)), (n, control, check)
+
+
+def test_shift_stats_per_ap_equal_the_stats_one_by_one():
+    from orthoap.quality.ap_effect import _stats_per_ap
+
+    rng = np.random.default_rng(2)
+    shifts = rng.normal(0, 1e-3, (4, 1001, 3))
+    for k, got in enumerate(_stats_per_ap(shifts)):
+        d = shifts[k]
+        assert got["rms"] == {a: float(np.sqrt(np.mean(d[:, j] ** 2))) for j, a in enumerate("xyz")}
+        assert got["max"] == {a: float(np.max(np.abs(d[:, j]))) for j, a in enumerate("xyz")}
+    assert _stats_per_ap(shifts[:, :0]) == [{"rms": dict.fromkeys("xyz"), "max": dict.fromkeys("xyz")}] * 4

@@ -72,18 +72,21 @@ def tie_points(blk) -> np.ndarray:
     """(n_pt,) bool: the points that are neither control nor check targets (all non-control ones if none)."""
     tie = np.ones(blk.n_points, bool)
     tie[blk.control_point] = False
-    if tie[np.setdiff1d(np.arange(blk.n_points), blk.check_point)].any():
+    not_check = np.ones(blk.n_points, bool)
+    not_check[blk.check_point] = False
+    if (tie & not_check).any():
         tie[blk.check_point] = False
     return tie
 
 
-def _stats(d: np.ndarray) -> dict:
-    if not len(d):
-        return {"rms": {a: None for a in "xyz"}, "max": {a: None for a in "xyz"}}
-    return {
-        "rms": {a: float(np.sqrt(np.mean(d[:, j] ** 2))) for j, a in enumerate("xyz")},
-        "max": {a: float(np.max(np.abs(d[:, j]))) for j, a in enumerate("xyz")},
-    }
+def _stats_per_ap(shifts: np.ndarray) -> list[dict]:
+    """``{rms, max}`` per axis of each AP's shifts (n_ap, n, 3); each axis reduced as one contiguous row."""
+    if not shifts.shape[1]:
+        return [{"rms": {a: None for a in "xyz"}, "max": {a: None for a in "xyz"}} for _ in range(len(shifts))]
+    rows = np.ascontiguousarray(shifts.transpose(0, 2, 1))  # (n_ap, 3, n)
+    rms = np.sqrt(np.mean(rows**2, axis=2)).tolist()
+    mx = np.max(np.abs(rows), axis=2).tolist()
+    return [{"rms": dict(zip("xyz", r)), "max": dict(zip("xyz", m))} for r, m in zip(rms, mx)]
 
 
 def ap_effects(res: AdjustmentResult, indices: list[tuple[int, str, int]]) -> list[dict]:
@@ -94,11 +97,11 @@ def ap_effects(res: AdjustmentResult, indices: list[tuple[int, str, int]]) -> li
     rows = [i for _, _, i in indices]
     values = np.array([blk.cameras[j].ap_values[blk.cameras[j].ap.names.index(n)] for j, n, _ in indices])
     shifts = ground_shifts(res, rows, values)
-    is_tie = tie_points(blk)
+    on_tie = _stats_per_ap(shifts[:, tie_points(blk)])
+    on_check = _stats_per_ap(shifts[:, blk.check_point])
     out = []
     for k, (j, name, _) in enumerate(indices):
-        g = _stats(shifts[k][is_tie])
-        g["check"] = _stats(shifts[k][blk.check_point])
+        g = dict(on_tie[k], check=on_check[k])
         out.append(
             {
                 "camera": blk.cameras[j].name,

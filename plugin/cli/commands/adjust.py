@@ -189,7 +189,6 @@ def run(a: argparse.Namespace) -> int:
     import dataclasses
 
     from orthoap.progress import terminal_progress
-    from orthoap.report.report_html import write_report
     from orthoap.report.results import write_json
     from orthoap.workflows.pipeline import QAThresholds, analyse_block
 
@@ -210,6 +209,8 @@ def run(a: argparse.Namespace) -> int:
     if a.json:
         write_json(result, a.json)
     if a.report:
+        from orthoap.report.report_html import write_report  # the HTML kit only when a page is asked for
+
         _, page = write_report(result, a.report)
         log.info("report written to %s", page)
     print("\n".join(summary_lines(result)))
