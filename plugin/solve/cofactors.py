@@ -86,13 +86,22 @@ class SelectedCofactors:
         self._iperm[self.perm] = np.arange(n)
 
     @property
-    def _keys(self) -> np.ndarray:
-        """column · n + row of every stored entry: sorted (CSC order, rows sorted within a column)."""
-        if "keys" not in self._lazy:
-            n = self.n
-            cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.indptr))
-            self._lazy["keys"] = cols * n + self.indices
-        return self._lazy["keys"]
+    def _snodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(keys, key0, base): the supernodes' row lists as sorted keys supernode · n + row (far fewer
+        than L's entries); per column j, its supernode's key offset and base, the place of row r being
+        base[j] + searchsorted(keys, key0[j] + r) (column j lists its supernode's rows from j on)."""
+        if "snodes" not in self._lazy:
+            n, indptr = self.n, self.indptr
+            start, end = _supernodes(indptr, self.indices, n)
+            lens = (indptr[start + 1] - indptr[start]).astype(np.int64)
+            ptr = np.concatenate([[0], np.cumsum(lens)])
+            first_col = np.repeat(indptr[start] - ptr[:-1], lens) + np.arange(ptr[-1])
+            keys = np.repeat(np.arange(len(start), dtype=np.int64) * n, lens) + self.indices[first_col]
+            owner = np.repeat(np.arange(len(start)), end - start)
+            cols = np.arange(n)
+            base = indptr[:-1] - (cols - start[owner]) - ptr[owner]
+            self._lazy["snodes"] = (keys, owner * n, base)
+        return self._lazy["snodes"]
 
     @property
     def _full_tail(self) -> int:
@@ -115,11 +124,18 @@ class SelectedCofactors:
         return out
 
     def take(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """Entries Q[i, j] (broadcast arrays of original indices); each must lie on the pattern of S."""
+        """Entries Q[i, j] (broadcast arrays of original indices); each must lie on the pattern of S.
+
+        Entry (hi, lo) of the lower factor: column lo lists its supernode's rows from lo on, so its
+        place follows from hi's rank in the supernode's row list (``_snodes``).
+        """
         pi, pj = self._iperm[np.asarray(i)], self._iperm[np.asarray(j)]
-        key = np.minimum(pi, pj) * self.n + np.maximum(pi, pj)
-        pos = np.minimum(np.searchsorted(self._keys, key), len(self._keys) - 1)
-        if not np.array_equal(self._keys[pos], key):
+        lo, hi = np.minimum(pi, pj), np.maximum(pi, pj)
+        keys, key0, base = self._snodes
+        pos = base[lo] + np.searchsorted(keys, key0[lo] + hi)
+        inside = pos < self.indptr[lo + 1]
+        pos = np.minimum(pos, len(self.indices) - 1)
+        if not (inside.all() and np.array_equal(self.indices[pos], hi)):
             raise PatternError("a requested cofactor is not on the pattern of the factor; use rows() or dot()")
         return self.data[pos]
 
