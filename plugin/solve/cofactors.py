@@ -227,8 +227,13 @@ def _gather_zrr(zrr, R, owner, starts, panels, prow) -> None:
             zrr[p0:, p0:p1] = panels[a][np.ix_(loc, R[p0:p1] - starts[a])]
 
 
-def selected_inverse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray) -> np.ndarray:
+def selected_inverse(
+    indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, scale: np.ndarray | None = None
+) -> np.ndarray:
     """Z = (L Lᵀ)⁻¹ on the pattern of the lower CSC factor L (rows sorted, diagonal first), aligned with ``data``.
+
+    ``scale`` (n,): return diag(s) Z diag(s) instead (the inverse of the unscaled matrix of a factor of
+    diag(s) S diag(s)), scaled supernode by supernode.
 
     Per supernode (columns C, rows R below it), from the last one back:
     G = L_RC L_CC⁻¹, Z_RC = −Z_RR G, Z_CC = L_CC⁻ᵀ L_CC⁻¹ − Gᵀ Z_RC, where Z_RR was
@@ -267,6 +272,9 @@ def selected_inverse(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray) 
             z[c:] = sla.blas.dsymm(-1.0, zrr.T, G, side=0, lower=0)  # −Z_RR G; zrr.T's upper = zrr's lower
             z[:c] -= G.T @ z[c:]
         panels[k], prow[k] = z, rows
+        if scale is not None:
+            z = z * scale[rows][:, None]
+            z *= scale[s:e]
         out[indptr[s] : indptr[e]] = z.T[mask]
     return out
 
@@ -298,11 +306,7 @@ def cofactor_matrix(S, upper: bool = False, method: str = "auto", form: str = "a
     L, perm = lower
     with serial_blas():
         try:
-            z = selected_inverse(L.indptr, L.indices, L.data)
+            z = selected_inverse(L.indptr, L.indices, L.data, None if scale is None else scale[perm])
         except PatternError:  # pragma: no cover - a backend whose factor pattern is not closed
             return DenseCofactors(_rescaled(f.inverse(), scale))
-    if scale is not None:
-        s = scale[perm]
-        z *= s[L.indices]
-        z *= np.repeat(s, np.diff(L.indptr))
     return SelectedCofactors(f, perm, L.indptr, L.indices, z, scale)
