@@ -118,6 +118,11 @@ class GroundControl:
 
 def parse_crs(text: str, path: str | None = None, line: int | None = None):
     """A pyproj CRS from an EPSG code, a PROJ/WKT string or ODM's ``WGS84 UTM 16N``."""
+    return _parse_crs_to_wgs84(text, path, line)[0]
+
+
+def _parse_crs_to_wgs84(text: str, path: str | None = None, line: int | None = None):
+    """(``parse_crs``, its transformer to WGS84 or None for ODM's UTM names): the coordinate check re-uses it."""
     from pyproj import CRS
     from pyproj.exceptions import CRSError
 
@@ -127,7 +132,7 @@ def parse_crs(text: str, path: str | None = None, line: int | None = None):
         zone = int(m.group(1))
         if not 1 <= zone <= 60:
             raise AdapterError(f"UTM zone {zone} is out of range 1..60", path, line)
-        return CRS.from_epsg((32600 if m.group(2).upper() == "N" else 32700) + zone)
+        return CRS.from_epsg((32600 if m.group(2).upper() == "N" else 32700) + zone), None
     if s.isascii() and s.isdigit():
         s = f"EPSG:{s}"
     try:
@@ -139,8 +144,7 @@ def parse_crs(text: str, path: str | None = None, line: int | None = None):
             path,
             line,
         ) from None
-    _to_wgs84(crs, s, path, line)
-    return crs
+    return crs, _to_wgs84(crs, s, path, line)
 
 
 def _to_wgs84(crs, text: str, path: str | None = None, line: int | None = None):
@@ -165,13 +169,17 @@ def _to_wgs84(crs, text: str, path: str | None = None, line: int | None = None):
     )
 
 
-def _check_coordinates(crs, xyz, lines, path: str) -> None:
-    """Every control point must map to WGS84 (inside the CRS's domain): else name the line."""
+def _check_coordinates(crs, xyz, lines, path: str, to_wgs84=None) -> None:
+    """Every control point must map to WGS84 (inside the CRS's domain): else name the line.
+
+    ``to_wgs84``: the CRS's transformer to WGS84 when the caller has it (``_parse_crs_to_wgs84``).
+    """
     if crs is None or not len(xyz):
         return
     xyz = np.asarray(xyz, float)
     z = np.nan_to_num(xyz[:, 2])
-    lon, lat, h = _to_wgs84(crs, crs.to_string(), path).transform(xyz[:, 0], xyz[:, 1], z)
+    tf = _to_wgs84(crs, crs.to_string(), path) if to_wgs84 is None else to_wgs84
+    lon, lat, h = tf.transform(xyz[:, 0], xyz[:, 1], z)
     ok = np.isfinite(lon) & np.isfinite(lat) & np.isfinite(h) & (np.abs(np.nan_to_num(lat, nan=99.0)) <= 90.0)
     bad = np.flatnonzero(~ok)
     if bad.size:
@@ -197,6 +205,8 @@ class LocalFrame:
     origin_ecef: np.ndarray = field(default_factory=lambda: np.zeros(3))
     enu_from_ecef: np.ndarray = field(default_factory=lambda: np.eye(3))
     origin_lon_lat_h: tuple = (float("nan"), float("nan"), float("nan"))
+    # the pyproj transformers to and from ECEF, made on first use (about 10 ms each)
+    _transformers: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def at(cls, crs, origin) -> LocalFrame:
@@ -209,7 +219,8 @@ class LocalFrame:
 
         geo = Transformer.from_crs(crs.to_3d(), CRS("EPSG:4979"), always_xy=True)
         lon, lat, h = geo.transform(*origin)
-        ecef = np.array(Transformer.from_crs(crs.to_3d(), CRS("EPSG:4978"), always_xy=True).transform(*origin))
+        to_ecef = Transformer.from_crs(crs.to_3d(), CRS("EPSG:4978"), always_xy=True)
+        ecef = np.array(to_ecef.transform(*origin))
         lo, la = np.deg2rad(lon), np.deg2rad(lat)
         r = np.array(
             [
@@ -218,13 +229,19 @@ class LocalFrame:
                 [np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)],
             ]
         )
-        return cls(crs, origin, ecef, r, (float(lon), float(lat), float(h)))
+        frame = cls(crs, origin, ecef, r, (float(lon), float(lat), float(h)))
+        frame._transformers[False] = to_ecef
+        return frame
 
     def _transformer(self, inverse: bool):
-        from pyproj import CRS, Transformer
+        tf = self._transformers.get(inverse)
+        if tf is None:
+            from pyproj import CRS, Transformer
 
-        a, b = self.crs.to_3d(), CRS("EPSG:4978")
-        return Transformer.from_crs(b, a, always_xy=True) if inverse else Transformer.from_crs(a, b, always_xy=True)
+            a, b = self.crs.to_3d(), CRS("EPSG:4978")
+            tf = Transformer.from_crs(b, a, always_xy=True) if inverse else Transformer.from_crs(a, b, always_xy=True)
+            self._transformers[inverse] = tf
+        return tf
 
     def to_local(self, xyz) -> np.ndarray:
         xyz = np.atleast_2d(np.asarray(xyz, dtype=float))
@@ -363,7 +380,7 @@ def read_gcp_list(src) -> GroundControl:
         rows.append((n, vals, tok[5], tok[6] if len(tok) > 6 else None))
     if header is None:
         raise AdapterError("is empty; the first line must name the CRS (e.g. EPSG:32611)", path)
-    crs = parse_crs(header[1], path, header[0])
+    crs, to_wgs84 = _parse_crs_to_wgs84(header[1], path, header[0])
     if not rows:
         raise AdapterError("holds a CRS line but no marks", path)
     z = np.array([r[1][2] for r in rows])
@@ -398,7 +415,7 @@ def read_gcp_list(src) -> GroundControl:
             names.append(name)
         marks.append((image, name, (vals[3], vals[4]), n))
     _check_marks(marks, path)
-    _check_coordinates(crs, [pts[k][0] for k in names], [pts[k][1] for k in names], path)
+    _check_coordinates(crs, [pts[k][0] for k in names], [pts[k][1] for k in names], path, to_wgs84)
     return _assemble(names, [pts[k][0] for k in names], np.full((len(names), 3), np.nan), marks, crs, plan_only, path)
 
 

@@ -335,3 +335,29 @@ def test_shift_stats_per_ap_equal_the_stats_one_by_one():
         assert got["rms"] == {a: float(np.sqrt(np.mean(d[:, j] ** 2))) for j, a in enumerate("xyz")}
         assert got["max"] == {a: float(np.max(np.abs(d[:, j]))) for j, a in enumerate("xyz")}
     assert _stats_per_ap(shifts[:, :0]) == [{"rms": dict.fromkeys("xyz"), "max": dict.fromkeys("xyz")}] * 4
+
+
+# ---------------------------------------------------------------- CRS: pyproj transformers made once
+
+
+def test_local_frame_keeps_its_transformers():
+    from dataclasses import replace
+
+    from pyproj import CRS, Transformer
+
+    from orthoap.adapters.gcp import LocalFrame
+
+    crs = CRS.from_epsg(32632)
+    frame = LocalFrame.at(crs, np.array([500100.0, 5200200.0, 410.0]))
+    xyz = np.array([[500000.0, 5200000.0, 400.0], [500250.5, 5200125.25, np.nan]])
+    enu = frame.to_local(xyz)
+    fwd = Transformer.from_crs(crs.to_3d(), CRS("EPSG:4978"), always_xy=True)
+    src = np.where(np.isfinite(xyz), xyz, frame.origin)
+    ecef = np.column_stack(fwd.transform(src[:, 0], src[:, 1], src[:, 2]))
+    expect = (ecef - frame.origin_ecef) @ frame.enu_from_ecef.T
+    expect[1, 2] = np.nan
+    assert np.array_equal(enu, expect, equal_nan=True)
+    back = frame.to_crs(np.nan_to_num(enu))
+    assert np.array_equal(back, frame.to_crs(np.nan_to_num(enu)))  # the cached inverse: the same again
+    moved = replace(frame, crs=CRS.from_epsg(32633))
+    assert moved._transformers == {}  # not shared with a frame of another CRS
