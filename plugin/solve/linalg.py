@@ -955,36 +955,49 @@ class BlockSchur:
             return self.camera_rows(obs)
         return cb.dense(obs)  # cb.obs is every observation, sorted: position = observation index
 
-    def _cofactor_shared(self, Vinv: np.ndarray, Q) -> dict:
-        """What every point range reads: the image-pair blocks, [Q_ii | Q_ig] per image (n, 6, 6 + g), Q_gg."""
+    def _cofactor_shared(self, Q, pairs: bool) -> dict:
+        """What every point range reads: [Q_ii | Q_ig] per image (n, 6, 6 + g), Q_eg, Q_gg and, for
+        ``pairs``, the image-pair blocks (``_block_cofactors``)."""
         st = self.st
         n, g = (st.n_img if st.eo else 0), st.n_glob
         out = {"Qb": None, "Qi": None, "Qeg": None, "Qgg": None}
         Qg = Q.rows(np.arange(6 * n, 6 * n + g)) if g else np.zeros((0, 6 * n))
         if n:
-            out["Qb"] = self._block_cofactors(Q)
-            out["Qi"] = np.concatenate([out["Qb"][st.diag_block], Qg[:, : 6 * n].T.reshape(n, 6, g)], axis=2)
+            if pairs:
+                out["Qb"] = self._block_cofactors(Q)
+                diag = out["Qb"][st.diag_block]
+            else:
+                diag = Q.image_blocks(np.arange(n), np.arange(n))
+            out["Qi"] = np.concatenate([diag, Qg[:, : 6 * n].T.reshape(n, 6, g)], axis=2)
             out["Qeg"] = np.ascontiguousarray(out["Qi"][:, :, 6:])
         if g:
             out["Qgg"] = np.ascontiguousarray(Qg[:, 6 * n :])
         return out
 
+    def _range_basics(self, Vinv: np.ndarray, p0: int, p1: int) -> dict:
+        """The observations of the points p0..p1 (point order), each one's local point, Y_g = W_gᵀ V⁻¹ (mc, g, 3)."""
+        st = self.st
+        lo, hi = int(st.pt_starts[p0]), int(st.pt_starts[p1])
+        t = np.diff(st.pt_starts[p0 : p1 + 1])
+        out = {"obs": st.pt_order[lo:hi], "loc": np.repeat(np.arange(p1 - p0), t), "t": t, "Yg": None}
+        if st.n_glob:
+            out["Yg"] = np.matmul(_t(self.Wg[p0:p1]), Vinv[p0:p1])
+        return out
+
     def _range_cofactors(self, Vinv: np.ndarray, sh: dict, p0: int, p1: int, pairs) -> dict:
         """The cofactors of the points p0..p1 and the sums their observations need (point order).
 
-        obs (c,): the observations; X (c, 6, 3) = Σ_b Q[i_o, i_b] Y_bᵀ over the observations b of o's
-        point (Y = V⁻¹ W_e per observation); Qpp (p1 − p0, 3, 3); Yg = W_gᵀ V⁻¹ and Cg = Q_gp (g, 3)
-        per point; loc the local point of each observation.
+        ``_range_basics`` and: X (c, 6, 3) = Σ_b Q[i_o, i_b] Y_bᵀ over the observations b of o's point
+        (Y = V⁻¹ W_e per observation), Qpp (p1 − p0, 3, 3), Cg = Q_gp (g, 3) per point.
         """
         st = self.st
         n, g = (st.n_img if st.eo else 0), st.n_glob
+        out = self._range_basics(Vinv, p0, p1)
+        obs, loc, t, Yg = out["obs"], out["loc"], out["t"], out["Yg"]
         lo, hi = int(st.pt_starts[p0]), int(st.pt_starts[p1])
-        t = np.diff(st.pt_starts[p0 : p1 + 1])
-        obs = st.pt_order[lo:hi]
-        loc = np.repeat(np.arange(p1 - p0), t)
         pstart = st.pt_starts[p0 : p1 + 1] - lo
         V = Vinv[p0:p1]
-        out = {"obs": obs, "loc": loc, "Qpp": V.copy(), "X": None, "Yg": None, "Cg": None}
+        out.update(Qpp=V.copy(), X=None, Cg=None)
         if n and hi > lo:
             bl, first = pairs
             e0, e1 = int(first[p0]), int(first[p1])
@@ -992,11 +1005,9 @@ class BlockSchur:
             tk = np.repeat(t, t)
             runs = np.concatenate([[0], np.cumsum(tk)])  # each observation: t pairs, its track's observations
             src = np.arange(e1 - e0) - np.repeat(runs[:-1] - pstart[loc], tk)
-            X = _bsr_dot(sh["Qb"].take(bl[e0:e1], axis=0), src, runs, _t(YT))
-            out["X"] = X
-            out["Qpp"] += _bsr_dot(YT, np.arange(hi - lo), pstart, X)
+            out["X"] = _bsr_dot(sh["Qb"].take(bl[e0:e1], axis=0), src, runs, _t(YT))
+            out["Qpp"] += _bsr_dot(YT, np.arange(hi - lo), pstart, out["X"])
         if g:
-            Yg = np.matmul(_t(self.Wg[p0:p1]), V)  # (mc, g, 3)
             mc = p1 - p0
             qy = (sh["Qgg"] @ np.ascontiguousarray(Yg.transpose(1, 0, 2)).reshape(g, -1)).reshape(g, mc, 3)
             qyT = qy.transpose(1, 2, 0)  # (Q_gg Y_g)ᵀ (mc, 3, g)
@@ -1007,43 +1018,51 @@ class BlockSchur:
             # Q_pp's share P Y_g + (P Y_g)ᵀ + Y_gᵀ Q_gg Y_g = M Y_g + (M Y_g)ᵀ with M = P + ½ (Q_gg Y_g)ᵀ
             tg = np.matmul(P + 0.5 * qyT, Yg)
             out["Qpp"] += tg + _t(tg)
-            out["Yg"] = Yg
         return out
 
-    def _range_observation_cofactors(self, sh: dict, rc: dict) -> np.ndarray:
-        """a_o Qxx a_oᵀ (c, 2, 2) of the observations of one point range (``_range_cofactors``).
+    def _range_point_terms(self, rc: dict) -> np.ndarray:
+        """2 (A Q_ip + G Q_gp) + B Q_pp (c, 2, 3) of the observations of one range, less the share
+        −2 A Q_ig Y_g,pᵀ of Q_ip = −X − Q_ig Y_g,pᵀ: what ``_range_observation_cofactors`` reads of the
+        point sums (small enough to keep between ``point_cofactors`` and ``observation_cofactors``)."""
+        st = self.st
+        obs = rc["obs"]
+        K = np.zeros((len(obs), 2, 3))
+        if rc["X"] is not None:
+            K -= np.matmul(self.A.take(obs, axis=0), rc["X"])
+        if st.n_glob:
+            K += np.matmul(self._camera_rows_of(obs), rc["Cg"].take(rc["loc"], axis=0))
+        K *= 2.0
+        K += np.matmul(self.B.take(obs, axis=0), rc["Qpp"].take(rc["loc"], axis=0))
+        return K
+
+    def _range_observation_cofactors(self, sh: dict, rb: dict, terms: np.ndarray) -> np.ndarray:
+        """a_o Qxx a_oᵀ (c, 2, 2) of the observations of one range (``_range_basics``, ``_range_point_terms``).
 
         With a = [A | G | B] and Qxx symmetric, h = sym(L aᵀ), L = [A Q_ii | 2 A Q_ig + G Q_gg |
         2 (A Q_ip + G Q_gp) + B Q_pp], where Q_ip = −X − Q_ig Y_g,pᵀ (image–point) and Q_gp = Cg.
         """
         st = self.st
         n, g = (st.n_img if st.eo else 0), st.n_glob
-        obs, loc = rc["obs"], rc["loc"]
+        obs = rb["obs"]
         e, c = 6 * bool(n), len(obs)
         a = np.empty((c, 2, e + g + 3))  # the design rows on the unknowns they touch
         L = np.empty_like(a)
-        Bs = self.B.take(obs, axis=0)
-        a[:, :, e + g :] = Bs
-        K = np.zeros((c, 2, 3))  # A Q_ip + G Q_gp
+        a[:, :, e + g :] = self.B.take(obs, axis=0)
+        L[:, :, e + g :] = terms
         if n:
             As = self.A.take(obs, axis=0)
             a[:, :, :6] = As
             AQ = np.matmul(As, sh["Qi"].take(st.obs_image[obs], axis=0))  # [A Q_ii | A Q_ig]
             L[:, :, :6] = AQ[:, :, :6]
-            K -= np.matmul(As, rc["X"])
         if g:
             G = self._camera_rows_of(obs)  # (c, 2, g)
             a[:, :, e : e + g] = G
             LG = sdot(G.reshape(-1, g), sh["Qgg"]).reshape(G.shape)
-            K += np.matmul(G, rc["Cg"].take(loc, axis=0))
             if n:
                 Z = AQ[:, :, 6:]
                 LG += 2.0 * Z
-                K -= np.matmul(Z, rc["Yg"].take(loc, axis=0))
+                L[:, :, e + g :] -= 2.0 * np.matmul(Z, rb["Yg"].take(rb["loc"], axis=0))
             L[:, :, e : e + g] = LG
-        K *= 2.0
-        K += np.matmul(Bs, rc["Qpp"].take(loc, axis=0))
-        L[:, :, e + g :] = K
         h = np.matmul(L, _t(a))
         return 0.5 * (h + _t(h))
 
@@ -1052,15 +1071,22 @@ class BlockSchur:
 
         ``Q``: a ``cofactors`` object (image-pair blocks, rows of the camera-wide unknowns). Point by
         point (in ranges): X_o = Σ_b Q[i_o, i_b] Y_bᵀ over the observations of the point, then
-        Σ_o Y_o X_o, plus the camera-wide share.
+        Σ_o Y_o X_o, plus the camera-wide share. The observations' share of these sums that
+        ``observation_cofactors`` needs (2 × 3 each) is kept for its call with the same ``Vinv`` and ``Q``.
         """
+        self._cov_terms = None
         if Q.n == 0:
             return Vinv.copy()
+        st = self.st
         out = np.empty_like(Vinv)
-        sh = self._cofactor_shared(Vinv, Q)
-        pairs = self._track_pairs() if self.st.eo and self.st.n_img else None
+        terms = np.empty((len(self.B), 2, 3))  # point order
+        sh = self._cofactor_shared(Q, pairs=True)
+        pairs = self._track_pairs() if st.eo and st.n_img else None
         for p0, p1 in self._point_ranges(None if pairs is None else pairs[1]):
-            out[p0:p1] = self._range_cofactors(Vinv, sh, p0, p1, pairs)["Qpp"]
+            rc = self._range_cofactors(Vinv, sh, p0, p1, pairs)
+            out[p0:p1] = rc["Qpp"]
+            terms[st.pt_starts[p0] : st.pt_starts[p1]] = self._range_point_terms(rc)
+        self._cov_terms = (Vinv, Q, terms)
         return out
 
     def observation_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray:
@@ -1069,14 +1095,23 @@ class BlockSchur:
         Qxx is the full inverse with the points: Q_pp as in ``point_cofactors``, the cross blocks
         Q_ip = −Σ_b Q[i, i_b] Y_bᵀ − Q_ig Y_g,pᵀ and Q_gp = −Σ_b Q_g,i_b Y_bᵀ − Q_gg Y_g,pᵀ over the
         observations b of the point (Y = V⁻¹ W blocks), so only the Qcc blocks of image pairs that
-        share a point and the camera-wide rows are read. The redundancy numbers are 1 − diag.
+        share a point and the camera-wide rows are read. After ``point_cofactors`` with the same
+        ``Vinv`` and ``Q`` its kept point terms are used (and dropped) instead of the point sums again.
+        The redundancy numbers are 1 − diag.
         """
+        st = self.st
+        kept, self._cov_terms = getattr(self, "_cov_terms", None), None
+        kept = kept[2] if kept is not None and kept[0] is Vinv and kept[1] is Q else None
+        pairs = self._track_pairs() if kept is None and st.eo and st.n_img else None
+        sh = self._cofactor_shared(Q, pairs=pairs is not None)
         h = np.empty((len(self.B), 2, 2))
-        sh = self._cofactor_shared(Vinv, Q)
-        pairs = self._track_pairs() if self.st.eo and self.st.n_img else None
         for p0, p1 in self._point_ranges(None if pairs is None else pairs[1]):
-            rc = self._range_cofactors(Vinv, sh, p0, p1, pairs)
-            h[rc["obs"]] = self._range_observation_cofactors(sh, rc)
+            if kept is None:
+                rb = self._range_cofactors(Vinv, sh, p0, p1, pairs)
+                terms = self._range_point_terms(rb)
+            else:
+                rb, terms = self._range_basics(Vinv, p0, p1), kept[st.pt_starts[p0] : st.pt_starts[p1]]
+            h[rb["obs"]] = self._range_observation_cofactors(sh, rb, terms)
         return h
 
 
