@@ -66,9 +66,14 @@ def _ap_point_correlations(res: AdjustmentResult, rows: list[int]):
     qbp = prec.point_cross_cofactors(rows)
     qpp = np.diagonal(prec.point_cov, axis1=1, axis2=2) / res.sigma0**2
     qbb = prec.Qcc.diagonal()[rows]
+    off = qpp <= 0  # constant coordinates
+    out = np.empty_like(qbp)
     with np.errstate(divide="ignore", invalid="ignore"):
-        rho = np.abs(qbp) / np.sqrt(qbb[:, None, None] * qpp[None])
-    return np.where(qpp[None] > 0, rho, 0.0)
+        for n, q in enumerate(qbp):  # one AP at a time: temporaries of one point array, not of all
+            rho = np.abs(q) / np.sqrt(qbb[n] * qpp)
+            rho[off] = 0.0
+            out[n] = rho
+    return out
 
 
 def ap_correlations(res: AdjustmentResult) -> dict[int, tuple[float, str]]:
