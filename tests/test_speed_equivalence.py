@@ -361,3 +361,33 @@ def test_local_frame_keeps_its_transformers():
     assert np.array_equal(back, frame.to_crs(np.nan_to_num(enu)))  # the cached inverse: the same again
     moved = replace(frame, crs=CRS.from_epsg(32633))
     assert moved._transformers == {}  # not shared with a frame of another CRS
+
+
+# ---------------------------------------------------------------- id lookups by table
+
+
+@pytest.mark.parametrize("spread", [1, 3, 10**9])
+def test_id_positions_equal_a_binary_search(spread):
+    from orthoap.adapters.colmap.arrays import id_positions
+
+    rng = np.random.default_rng(spread)
+    ids = np.unique(rng.integers(1, 500 * spread, 400)).astype(np.int64)
+    query = np.concatenate([rng.choice(ids, 300), [0, ids[-1] + 1, -5, 2**62], ids[:3] + 1])
+    pos = np.minimum(np.searchsorted(ids, query), len(ids) - 1)
+    expect = np.where(ids[pos] == query, pos, -1)
+    assert np.array_equal(id_positions(ids, query), expect)
+    big = np.array([2**64 - 1, 2**63, ids[4]], np.uint64)  # COLMAP's 'no point' marker among uint64 ids
+    assert id_positions(ids.astype(np.uint64), big).tolist() == [-1, -1, 4]
+    assert id_positions(ids[:0], query).tolist() == [-1] * len(query)
+
+
+@pytest.mark.parametrize("spread", [1, 10**12])
+def test_first_duplicate_equals_sorting(spread):
+    from orthoap.adapters.colmap.validate import _first_duplicate
+
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        v = rng.integers(0, 50, rng.integers(0, 40)).astype(np.uint64) * np.uint64(spread)
+        srt = np.sort(v)
+        dup = np.flatnonzero(srt[1:] == srt[:-1])
+        assert _first_duplicate(v) == (int(srt[dup[0]]) if dup.size else None)

@@ -22,7 +22,30 @@ from orthoap.errors import AdapterError
 
 from .checks import _Parsed
 
-__all__ = ["ModelArrays", "arrays_from_parsed", "arrays_from_reconstruction", "sim_times_points"]
+__all__ = ["ModelArrays", "arrays_from_parsed", "arrays_from_reconstruction", "sim_times_points", "id_positions"]
+
+
+def id_positions(ids: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Position of each ``query`` id in the ascending, unique ``ids``; -1 where it is not there.
+
+    COLMAP's ids are nearly dense: a table over their range answers in one gather (a binary search
+    per query cost 17 ms for the 160 000 observations of 800 images); sparse ids are searched.
+    """
+    ids, query = np.asarray(ids), np.asarray(query)
+    out = np.full(len(query), -1, np.int64)
+    if not len(ids) or not len(query):
+        return out
+    lo, hi = int(ids[0]), int(ids[-1])
+    if hi - lo <= 4 * len(ids) + 1024:
+        table = np.full(hi - lo + 1, -1, np.int64)
+        table[(ids - lo).astype(np.int64)] = np.arange(len(ids))
+        inside = (query >= lo) & (query <= hi)
+        out[inside] = table[(query[inside] - lo).astype(np.int64)]
+        return out
+    pos = np.minimum(np.searchsorted(ids, query), len(ids) - 1)
+    found = ids[pos] == query
+    out[found] = pos[found]
+    return out
 
 
 @dataclass(frozen=True)
@@ -83,10 +106,11 @@ def sim_times_points(sim: pycolmap.Sim3d, X: np.ndarray) -> np.ndarray:
 def arrays_from_parsed(m: _Parsed) -> ModelArrays:
     """The arrays of a model parsed by the checks (``parse_binary`` / ``parse_text``), images and points by id."""
     img_ids = np.array(sorted(m.images), np.int64)
-    counts = np.array([len(m.xy[i]) for i in img_ids.tolist()], np.int64)
+    counts = np.array([len(m.xy[i][0]) for i in img_ids.tolist()], np.int64)
     start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    parts = [m.xy[i] for i in img_ids.tolist()]
-    kp_xy = np.concatenate(parts).reshape(-1, 2).astype(float, copy=False) if parts else np.zeros((0, 2))
+    xs = [m.xy[i][0] for i in img_ids.tolist()]
+    ys = [m.xy[i][1] for i in img_ids.tolist()]
+    kp_xy = np.column_stack([np.concatenate(xs), np.concatenate(ys)]).astype(float) if xs else np.zeros((0, 2))
     ids = [m.images[i][3] for i in img_ids.tolist()]
     kp_point = np.concatenate(ids).astype(np.uint64, copy=False) if ids else np.zeros(0, np.uint64)
     order = np.argsort(m.p_ids, kind="stable")

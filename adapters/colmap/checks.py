@@ -54,7 +54,7 @@ class _Parsed:
     rigs: dict | None = None  # id -> (line, {(type, id)})
     frames: dict | None = None  # id -> (line, rig_id, [(type, sensor_id, data_id)])
     images: dict = field(default_factory=dict)  # id -> (line, camera_id, name, point3D ids (n,) uint64)
-    xy: dict = field(default_factory=dict)  # image id -> (n, 2) float keypoint pixels
+    xy: dict = field(default_factory=dict)  # image id -> (x (n,), y (n,)) keypoint pixels
     p_ids: np.ndarray = None  # (n,) uint64 point3D ids in file order
     p_lines: list | None = None  # text: line of each point
     p_len: np.ndarray = None  # (n,) track lengths

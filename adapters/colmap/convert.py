@@ -20,7 +20,7 @@ from orthoap.model.block import Block
 from orthoap.model.camera import Camera
 
 from ..options import DEFAULT_DISTORTION, DISTORTION_MODES
-from .arrays import ModelArrays, arrays_from_reconstruction
+from .arrays import ModelArrays, arrays_from_reconstruction, id_positions
 from .cameras import _corrected_pixels, _pinhole_for, source_cameras
 from .flight import flight_geometry
 from .frames import (
@@ -69,8 +69,8 @@ def block_from_reconstruction(
     op3 = p3_all[has].astype(np.int64)
     image_cam = np.array([cam_index[im.camera_id] for im in images], np.int64)
     xy = _observed_frame_xy(rec, images, cam_ids, image_cam, oi, o2, uv_all[has], distortion, source)
-    opi = np.searchsorted(pids, op3)
-    if op3.size and (np.any(opi >= len(pids)) or np.any(pids[np.minimum(opi, len(pids) - 1)] != op3)):
+    opi = id_positions(pids, op3)
+    if np.any(opi < 0):
         raise AdapterError("an image observes a 3D point the model does not hold (corrupt model)", source or None)
     R, C = _pose_arrays(images)
     cameras = []
@@ -99,7 +99,7 @@ def block_from_reconstruction(
         image_camera=image_cam,
         R=R,
         C=C,
-        point_ids=np.array([f"p{p}" for p in pids], dtype=object),
+        point_ids=np.array(["p" + s for s in map(str, pids.tolist())], dtype=object),
         X=X,
         obs_image=oi,
         obs_point=opi.astype(np.int64),

@@ -151,7 +151,7 @@ def _parse_binary(folder: Path, with_rigs: bool) -> _Parsed:
             raise _err(f"image {iid}: the name is not UTF-8 ({raw[:40]!r})", f.path) from None
         _check_image(m, iid, cid, name, pose, pts["x"], pts["y"], f.path, None)
         m.images[iid] = (None, cid, name, pts["id"].astype(np.uint64))
-        m.xy[iid] = np.column_stack([pts["x"], pts["y"]])
+        m.xy[iid] = (pts["x"], pts["y"])
     f.done()
     _parse_points(_Bin(folder / "points3D.bin"), m)
     return m

@@ -167,7 +167,7 @@ def _parse_text(folder: Path, with_rigs: bool) -> _Parsed:
         x, y, ids = _points2d(line2, p, n2, iid)
         _check_image(m, iid, cid, tok[9], pose, x, y, p, n)
         m.images[iid] = (n, cid, tok[9], ids)
-        m.xy[iid] = np.column_stack([x, y])
+        m.xy[iid] = (x, y)
     p = str(folder / "points3D.txt")
     seen = {}
     ids, lines, tracks, coords, colours = [], [], [], [], []

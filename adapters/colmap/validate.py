@@ -8,6 +8,7 @@ import numpy as np
 
 from orthoap.errors import AdapterError
 
+from .arrays import id_positions
 from .checks import _FILES, _INVALID_P3D, _SENSOR_NAMES, _err, _Parsed
 from .parse_binary import _parse_binary
 from .parse_text import _parse_text
@@ -66,13 +67,13 @@ def _check_references(m: _Parsed, folder: Path) -> None:
     if np.any(pids == np.uint64(_INVALID_P3D)):
         k = int(np.flatnonzero(pids == np.uint64(_INVALID_P3D))[0])
         raise _err(f"point3D {_INVALID_P3D}: the id is COLMAP's 'no point' marker", f["points3D"], line(k))
-    srt = np.sort(pids)
-    dup = np.flatnonzero(srt[1:] == srt[:-1])
-    if dup.size:
-        raise _err(f"point3D {int(srt[dup[0]])} is listed twice", f["points3D"])
+    twice = _first_duplicate(pids)
+    if twice is not None:
+        raise _err(f"point3D {twice} is listed twice", f["points3D"])
     owner = np.repeat(np.arange(len(pids)), m.p_len)
-    j = np.minimum(np.searchsorted(img_ids, tr[:, 0]), max(len(img_ids) - 1, 0))
-    j_ok = img_ids[j] == tr[:, 0] if len(img_ids) else np.zeros(len(tr), bool)
+    j = id_positions(img_ids, tr[:, 0])
+    j_ok = j >= 0
+    j = np.maximum(j, 0)
     if not np.all(j_ok):
         r = int(np.flatnonzero(~j_ok)[0])
         raise _err(
@@ -101,10 +102,9 @@ def _check_references(m: _Parsed, folder: Path) -> None:
             f["points3D"],
             line(owner[r]),
         )
-    srt = np.sort(flat)
-    dup = np.flatnonzero(srt[1:] == srt[:-1])
-    if dup.size:
-        r = int(np.flatnonzero(flat == srt[dup[0]])[0])
+    twice = _first_duplicate(flat)
+    if twice is not None:
+        r = int(np.flatnonzero(flat == twice)[0])
         raise _err(
             f"point3D {int(pids[owner[r]])}: image {tr[r, 0]}, point2D {tr[r, 1]} is in its track twice",
             f["points3D"],
@@ -124,6 +124,19 @@ def _check_references(m: _Parsed, folder: Path) -> None:
             f["images"],
             m.images[iid][0],
         )
+
+
+def _first_duplicate(v: np.ndarray) -> int | None:
+    """The smallest value that ``v`` (non-negative integers) holds more than once, or None."""
+    if len(v) < 2:
+        return None
+    lo, hi = int(v.min()), int(v.max())
+    if hi - lo <= 4 * len(v) + 1024:  # counts over the range (COLMAP's ids are nearly dense)
+        many = np.flatnonzero(np.bincount((v - lo).astype(np.int64), minlength=hi - lo + 1) > 1)
+        return lo + int(many[0]) if many.size else None
+    srt = np.sort(v)
+    dup = np.flatnonzero(srt[1:] == srt[:-1])
+    return int(srt[dup[0]]) if dup.size else None
 
 
 def check_model(folder) -> str:
