@@ -391,3 +391,39 @@ def test_first_duplicate_equals_sorting(spread):
         srt = np.sort(v)
         dup = np.flatnonzero(srt[1:] == srt[:-1])
         assert _first_duplicate(v) == (int(srt[dup[0]]) if dup.size else None)
+
+
+# ---------------------------------------------------------------- GNSS priors: the mean residuals' σ in one solve
+
+
+def test_prior_summary_sigmas_in_one_solve_equal_one_solve_each(tmp_path):
+    from orthoap.adapters.georef import georeference
+    from orthoap.adapters.gnss import read_gnss
+    from orthoap.adapters.synthetic import DroneSpec, drone_project
+    from orthoap.quality.prior_fit import _mean_sigmas, _prior_cov, prior_summary
+    from orthoap.solve.adjustment import adjust
+
+    spec = DroneSpec(strips=3, photos=8, gsd_m=0.025, gnss_sigma_xy_m=0.03, gnss_sigma_z_m=0.05, n_targets=4, seed=4)
+    p = drone_project(tmp_path, spec)
+    rec, arrays = read_model(p.model)
+    res = adjust(georeference(rec, None, priors=read_gnss(p.geo), arrays=arrays).block)
+    blk = res.block
+    with np.errstate(invalid="ignore"):
+        qll = np.nan_to_num(_prior_cov(blk) / res.sigma_ref**2, nan=0.0, posinf=0.0)
+    rng = np.random.default_rng(0)
+    combos = [(np.arange(k, len(blk.prior_image), 3), None) for k in range(3)] + [(np.arange(0), None)]
+    combos = [(rows, rng.normal(size=(rows.size, 3))) for rows, _ in combos]
+
+    def one(rows, a):  # the former _mean_sigma: one solve per combination
+        if not rows.size:
+            return float("nan")
+        q_ll = float(np.einsum("na,nab,nb->", a, qll[rows], a))
+        y = np.zeros(res.cofactors.n)
+        y[(res.layout.eo_offset + 6 * blk.prior_image[rows][:, None] + np.arange(3)).ravel()] = a.ravel()
+        q = q_ll - float(y @ res.cofactors.dot(y))
+        return 0.0 if q <= 1e-9 * q_ll else float(res.sigma0 * np.sqrt(q))
+
+    got = _mean_sigmas(res, qll, combos)
+    np.testing.assert_allclose(got, [one(r, a) for r, a in combos], rtol=1e-12)
+    summary = prior_summary(res)
+    assert summary["by_strip"] and all(r["sigma"] is not None for r in summary["by_strip"])

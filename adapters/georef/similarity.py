@@ -65,6 +65,6 @@ def _prior_fit_tol(opt: GeorefOptions, sigma: np.ndarray) -> float:
 def _line_spread(xyz: np.ndarray) -> tuple[float, float]:
     """(RMS distance from the best-fit line, extent along it) of 3-D positions."""
     c = xyz - xyz.mean(axis=0)
-    s = np.linalg.svd(c, compute_uv=False)
+    _, s, vt = np.linalg.svd(c, full_matrices=False)  # not the n × n U of every position
     n = max(len(xyz), 1)
-    return float(np.sqrt(np.sum(s[1:] ** 2) / n)), float(np.ptp(c @ np.linalg.svd(c)[2][0]))
+    return float(np.sqrt(np.sum(s[1:] ** 2) / n)), float(np.ptp(c @ vt[0]))

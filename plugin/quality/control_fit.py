@@ -12,6 +12,8 @@ adjustment with the stated weights (the first round of the variance-component es
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.special import ndtri
 
@@ -36,7 +38,7 @@ def _q_control(res: AdjustmentResult, idx: np.ndarray) -> np.ndarray:
 
 def finite_or_none(x) -> float | None:
     x = float(x)
-    return x if np.isfinite(x) else None
+    return x if math.isfinite(x) else None
 
 
 def fit_row(name: str, v, vs, w, s, ok: bool, message: str | None) -> dict:

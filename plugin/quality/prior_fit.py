@@ -82,10 +82,12 @@ def prior_fit(res: AdjustmentResult, alpha0: float = 0.001) -> list[dict]:
         vs = np.where(weighted, v / np.where(weighted, s, 1.0), np.nan)
     crit = critical_w(alpha0)
     unit = blk.ground_units
+    bad_all = np.abs(np.nan_to_num(w)) > crit
     rows = []
-    for k, i in enumerate(pi):
+    # plain floats row by row (tolist): fit_row's per-value conversions then cost no numpy scalars
+    for k, (i, vk, vsk, wk, sk) in enumerate(zip(pi, v.tolist(), vs.tolist(), w.tolist(), s.tolist())):
         name = str(blk.image_ids[i])
-        bad = np.abs(np.nan_to_num(w[k])) > crit
+        bad = bad_all[k]
         ok = not bool(bad.any())
         msg = None
         if not ok:
@@ -94,7 +96,7 @@ def prior_fit(res: AdjustmentResult, alpha0: float = 0.001) -> list[dict]:
                 f"{name}: GNSS position does not fit: " + ", ".join(parts) + f" beyond ±{crit:.3g} at α0 {alpha0:g}; "
                 "a GNSS blunder (float fix, multipath) or a σ too small"
             )
-        rows.append(fit_row(name, v[k], vs[k], w[k], s[k], ok, msg))
+        rows.append(fit_row(name, vk, vsk, wk, sk, ok, msg))
     return rows
 
 
@@ -139,22 +141,33 @@ def detect_strips(names, C: np.ndarray, max_turn_deg: float = 20.0, min_legs: in
     return strip, np.array(dirs, float).reshape(-1, 3)
 
 
-def _mean_sigma(res: AdjustmentResult, qll: np.ndarray, rows: np.ndarray, a: np.ndarray) -> float:
-    """σ0 √(aᵀ Q_vv a) for the combination Σ_k a_k · v_{rows[k]} (a: (len(rows), 3))."""
+def _mean_sigmas(res: AdjustmentResult, qll: np.ndarray, combos: list) -> list[float]:
+    """σ0 √(aᵀ Q_vv a) of every combination Σ_k a_k · v_{rows[k]} in ``combos`` ((rows, a (len(rows), 3)) pairs).
+
+    Qcc is applied to all of them in one multi-column solve.
+    """
     blk = res.block
-    if res.cofactors is None or res.layout.eo_offset < 0 or not rows.size:
-        return float("nan")
-    q_ll = float(np.einsum("na,nab,nb->", a, qll[rows], a))
-    y = np.zeros(res.cofactors.n)
-    idx = res.layout.eo_offset + 6 * blk.prior_image[rows][:, None] + np.arange(3)
-    y[idx.ravel()] = a.ravel()
-    q_cc = float(y @ res.cofactors.dot(y))
-    q = q_ll - q_cc
-    if not np.isfinite(res.sigma0):
-        return float("nan")
-    if q <= 1e-9 * q_ll:
-        return 0.0  # the datum absorbs this combination (e.g. the mean offset of priors that alone hold the block)
-    return float(res.sigma0 * np.sqrt(q))
+    if res.cofactors is None or res.layout.eo_offset < 0:
+        return [float("nan")] * len(combos)
+    use = [k for k, (rows, _) in enumerate(combos) if rows.size]
+    Y = np.zeros((res.cofactors.n, len(use)))
+    for c, k in enumerate(use):
+        rows, a = combos[k]
+        idx = res.layout.eo_offset + 6 * blk.prior_image[rows][:, None] + np.arange(3)
+        Y[idx.ravel(), c] = a.ravel()
+    QY = res.cofactors.dot(Y).reshape(Y.shape) if use else Y
+    out = [float("nan")] * len(combos)
+    for c, k in enumerate(use):
+        rows, a = combos[k]
+        q_ll = float(np.einsum("na,nab,nb->", a, qll[rows], a))
+        q = q_ll - float(Y[:, c] @ QY[:, c])
+        if not np.isfinite(res.sigma0):
+            out[k] = float("nan")
+        elif q <= 1e-9 * q_ll:
+            out[k] = 0.0  # the datum absorbs this combination (e.g. the mean offset of priors that alone hold it)
+        else:
+            out[k] = float(res.sigma0 * np.sqrt(q))
+    return out
 
 
 def prior_summary(res: AdjustmentResult, fit: list[dict] | None = None, alpha0: float = 0.001) -> dict:
@@ -169,24 +182,32 @@ def prior_summary(res: AdjustmentResult, fit: list[dict] | None = None, alpha0: 
     with np.errstate(invalid="ignore"):
         qll = _prior_cov(blk) / res.sigma_ref**2
     qll = np.where(np.isfinite(qll), qll, 0.0)
-    mean, sig = {}, {}
+    axis_combos = {}  # the mean residual per axis: (rows, a)
     for j, ax in enumerate(_AXES):
         rows = np.flatnonzero(np.isfinite(s[:, j]) & (s[:, j] > 0))
-        if not rows.size:
-            mean[ax] = sig[ax] = None
-            continue
-        a = np.zeros((rows.size, 3))
-        a[:, j] = 1.0 / rows.size
-        mean[ax] = float(np.mean(v[rows, j]))
-        sig[ax] = finite_or_none(_mean_sigma(res, qll, rows, a))
+        if rows.size:
+            a = np.zeros((rows.size, 3))
+            a[:, j] = 1.0 / rows.size
+            axis_combos[ax] = (rows, a)
     strip, dirs = detect_strips(blk.image_ids[pi], blk.C[pi])
-    by_strip = []
     plan_ok = np.isfinite(s[:, :2]).all(axis=1) & (s[:, :2] > 0).all(axis=1)
     axis = dirs[0] if len(dirs) else np.zeros(3)
-    for k in range(len(dirs)):
-        rows = np.flatnonzero((strip == k) & plan_ok)
-        if not rows.size:
+    strip_rows = [(k, rows) for k in range(len(dirs)) if (rows := np.flatnonzero((strip == k) & plan_ok)).size]
+    strip_combos = [
+        (rows, np.repeat(d[None] / rows.size, rows.size, axis=0)) for k, rows in strip_rows for d in (dirs[k], axis)
+    ]
+    sigmas = _mean_sigmas(res, qll, list(axis_combos.values()) + strip_combos)
+    mean, sig = {}, {}
+    for ax in _AXES:
+        if ax not in axis_combos:
+            mean[ax] = sig[ax] = None
             continue
+        rows, _ = axis_combos[ax]
+        mean[ax] = float(np.mean(v[rows, _AXES.index(ax)]))
+        sig[ax] = finite_or_none(sigmas[list(axis_combos).index(ax)])
+    strip_sigmas = iter(sigmas[len(axis_combos) :])
+    by_strip = []
+    for k, rows in strip_rows:
         row = {
             "strip": int(k),
             "n": int(rows.size),
@@ -196,7 +217,7 @@ def prior_summary(res: AdjustmentResult, fit: list[dict] | None = None, alpha0: 
         for key, d in (("along", dirs[k]), ("axis", axis)):
             a = np.repeat(d[None] / rows.size, rows.size, axis=0)
             m = float(np.sum(a * v[rows]))
-            sg = _mean_sigma(res, qll, rows, a)
+            sg = next(strip_sigmas)
             row[f"mean_{key}"] = m
             row["sigma" if key == "along" else "sigma_axis"] = finite_or_none(sg)
             row["t" if key == "along" else "t_axis"] = finite_or_none(m / sg) if sg > 0 else None
