@@ -50,7 +50,7 @@ def test_block_point_and_observation_cofactors_equal_the_generic_ones(monkeypatc
     ref_pp = gen.point_cofactors(inv3(gen.V), dense)
     ref_h = gen.observation_cofactors(inv3(gen.V), dense)
 
-    monkeypatch.setattr(linalg, "_CHUNK", 97)  # many point ranges, cut anywhere
+    monkeypatch.setattr(linalg.BlockSchur, "range_cost", 97)  # many point ranges (two at a time), cut anywhere
     Vinv = inv3(ne.V)
     qpp = ne.point_cofactors(Vinv, Q)
     kept = ne.observation_cofactors(Vinv, Q)  # from the point terms point_cofactors kept

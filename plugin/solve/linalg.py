@@ -904,6 +904,8 @@ class BlockSchur:
 
     # ---------------------------------------------------------------- covariance
 
+    range_cost = 1 << 13  # observations plus track pairs of one point range (``_point_ranges``)
+
     def _block_cofactors(self, Q) -> np.ndarray:
         """Q[i, j] of every image-pair block (i ≤ j) of S, then their transposes Q[j, i]: (2 nb, 6, 6)."""
         st = self.st
@@ -941,19 +943,24 @@ class BlockSchur:
         return st.cache["track_pairs"]
 
     def _point_ranges(self, first: np.ndarray | None) -> list[tuple[int, int]]:
-        """Ranges of points whose observations (and track pairs) number about ``_CHUNK``."""
+        """Ranges of points whose observations (and track pairs) number about ``range_cost``."""
         st = self.st
         cost = st.pt_starts if first is None else st.pt_starts + first
-        cuts = np.searchsorted(cost, np.arange(_CHUNK, int(cost[-1]), _CHUNK))
+        cuts = np.searchsorted(cost, np.arange(self.range_cost, int(cost[-1]), self.range_cost))
         bounds = np.unique(np.concatenate([[0], cuts, [st.n_pt]]))
         return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
     def _camera_rows_of(self, obs: np.ndarray) -> np.ndarray:
-        """``camera_rows`` of the observations ``obs``; one camera holding every observation needs no search."""
+        """``camera_rows`` of ``obs``; for one camera with every observation, both rows by one 0/1 product."""
         cb = self.cams[0] if len(self.cams) == 1 else None
         if cb is None or len(cb.obs) != len(self.B) or cb.g != self.st.n_glob or cb.col != 0:
             return self.camera_rows(obs)
-        return cb.dense(obs)  # cb.obs is every observation, sorted: position = observation index
+        g, wx = cb.g, len(cb.cx)
+        sel = np.zeros((wx + len(cb.cy), 2 * g))
+        sel[np.arange(wx), cb.cx] = 1.0
+        sel[wx + np.arange(len(cb.cy)), g + cb.cy] = 1.0
+        rows = np.concatenate([cb.jx.take(obs, axis=0), cb.jy.take(obs, axis=0)], axis=1)  # cb.obs: every index
+        return sdot(rows, sel).reshape(len(obs), 2, g)
 
     def _cofactor_shared(self, Q, pairs: bool) -> dict:
         """What every point range reads: [Q_ii | Q_ig] per image (n, 6, 6 + g), Q_eg, Q_gg and, for
@@ -1082,10 +1089,13 @@ class BlockSchur:
         terms = np.empty((len(self.B), 2, 3))  # point order
         sh = self._cofactor_shared(Q, pairs=True)
         pairs = self._track_pairs() if st.eo and st.n_img else None
-        for p0, p1 in self._point_ranges(None if pairs is None else pairs[1]):
+
+        def one(p0: int, p1: int) -> None:
             rc = self._range_cofactors(Vinv, sh, p0, p1, pairs)
             out[p0:p1] = rc["Qpp"]
             terms[st.pt_starts[p0] : st.pt_starts[p1]] = self._range_point_terms(rc)
+
+        _each_range(one, self._point_ranges(None if pairs is None else pairs[1]))
         self._cov_terms = (Vinv, Q, terms)
         return out
 
@@ -1105,14 +1115,32 @@ class BlockSchur:
         pairs = self._track_pairs() if kept is None and st.eo and st.n_img else None
         sh = self._cofactor_shared(Q, pairs=pairs is not None)
         h = np.empty((len(self.B), 2, 2))
-        for p0, p1 in self._point_ranges(None if pairs is None else pairs[1]):
+
+        def one(p0: int, p1: int) -> None:
             if kept is None:
                 rb = self._range_cofactors(Vinv, sh, p0, p1, pairs)
                 terms = self._range_point_terms(rb)
             else:
                 rb, terms = self._range_basics(Vinv, p0, p1), kept[st.pt_starts[p0] : st.pt_starts[p1]]
             h[rb["obs"]] = self._range_observation_cofactors(sh, rb, terms)
+
+        _each_range(one, self._point_ranges(None if pairs is None else pairs[1]))
         return h
+
+
+def _each_range(fn, ranges: list[tuple[int, int]]) -> None:
+    """fn(p0, p1) for every point range, two at a time on a pool owned by this call.
+
+    Each call writes its own rows of the outputs; numpy's and scipy's sparse kernels release the GIL,
+    and BLAS is kept serial inside (``serial_blas``), so two ranges share the machine's two cores.
+    """
+    workers = max(1, min(2, os.cpu_count() or 1))
+    if workers == 1 or len(ranges) < 2:
+        for p0, p1 in ranges:
+            fn(p0, p1)
+        return
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(lambda r: fn(*r), ranges))
 
 
 def _bsr_dot(blocks: np.ndarray, cols: np.ndarray, indptr: np.ndarray, x: np.ndarray) -> np.ndarray:
