@@ -427,3 +427,44 @@ def test_prior_summary_sigmas_in_one_solve_equal_one_solve_each(tmp_path):
     np.testing.assert_allclose(got, [one(r, a) for r, a in combos], rtol=1e-12)
     summary = prior_summary(res)
     assert summary["by_strip"] and all(r["sigma"] is not None for r in summary["by_strip"])
+
+
+# ---------------------------------------------------------------- undistortion: one buffer of rays
+
+
+@pytest.mark.parametrize(
+    "model, params",
+    [
+        ("SIMPLE_RADIAL", [2500.0, 1500.0, 1000.0, -0.05]),
+        ("OPENCV", [2500.0, 2490.0, 1500.0, 1000.0, -0.05, 0.01, 1e-4, -2e-4]),
+        ("FULL_OPENCV", [2500.0, 2490.0, 1500.0, 1000.0, -0.05, 0.01, 1e-4, -2e-4, 1e-3, 0.0, 0.0, 0.0]),
+        ("PINHOLE", [2500.0, 2490.0, 1500.0, 1000.0]),
+    ],
+)
+def test_undistortion_as_it_was(model, params):
+    from orthoap.adapters.colmap.frames import _undistort_precise
+
+    cam = pycolmap.Camera(model=model, width=3000, height=2000, params=params, camera_id=1)
+    uv = np.vstack([np.random.default_rng(1).uniform(0, [3000, 2000], (500, 2)), [[1500.0, 1000.0], [0.0, 0.0]]])
+
+    def as_it_was(uv, steps=2):
+        n = np.asarray(cam.cam_from_img(uv), float)
+        if not np.asarray(cam.extra_params_idxs()).size:
+            return n
+        h = 1e-7
+
+        def img(nn):
+            return np.asarray(cam.img_from_cam(np.column_stack([nn, np.ones(len(nn))]), check_cheirality=False))
+
+        for _ in range(steps):
+            f0 = img(n)
+            r = f0 - uv
+            jx = (img(n + [h, 0.0]) - f0) / h
+            jy = (img(n + [0.0, h]) - f0) / h
+            det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
+            dn0 = (jy[:, 1] * r[:, 0] - jy[:, 0] * r[:, 1]) / det
+            dn1 = (-jx[:, 1] * r[:, 0] + jx[:, 0] * r[:, 1]) / det
+            n = n - np.column_stack([dn0, dn1])
+        return n
+
+    assert np.array_equal(_undistort_precise(cam, uv), as_it_was(uv))

@@ -57,15 +57,18 @@ def _undistort_precise(cam: pycolmap.Camera, uv: np.ndarray, steps: int = 2) -> 
     if not np.asarray(cam.extra_params_idxs()).size:
         return n
     h = 1e-7
+    rays = np.ones((len(uv), 3))  # one buffer of rays (x, y, 1) for every projection below
 
-    def img(nn):
-        return np.asarray(cam.img_from_cam(np.column_stack([nn, np.ones(len(nn))]), check_cheirality=False))
+    def img(x, y):
+        rays[:, 0], rays[:, 1] = x, y
+        return np.asarray(cam.img_from_cam(rays, check_cheirality=False))
 
     for _ in range(steps):
-        f0 = img(n)
+        nx, ny = n[:, 0], n[:, 1]
+        f0 = img(nx, ny)
         r = f0 - uv
-        jx = (img(n + [h, 0.0]) - f0) / h
-        jy = (img(n + [0.0, h]) - f0) / h
+        jx = (img(nx + h, ny + 0.0) - f0) / h
+        jy = (img(nx + 0.0, ny + h) - f0) / h
         det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
         dn0 = (jy[:, 1] * r[:, 0] - jy[:, 0] * r[:, 1]) / det
         dn1 = (-jx[:, 1] * r[:, 0] + jx[:, 0] * r[:, 1]) / det
