@@ -133,3 +133,18 @@ def test_scaled_selected_inverse_equals_the_scaled_dense_inverse():
     cols = np.repeat(np.arange(len(S)), np.diff(L.indptr))  # on the pattern of L
     ref = (s[:, None] * np.linalg.inv(S) * s[None, :])[L.indices, cols]
     np.testing.assert_allclose(z, ref, rtol=1e-10, atol=1e-14)
+
+
+def test_ap_point_cross_cofactors_from_the_blocks_equal_the_sparse_w_product():
+    from orthoap.quality.statistics import ap_indices
+
+    spec = SimulationSpec(strips=3, photos=6, grid="dense", points_per_image=40, side_overlap=0.3)
+    res = adjust(with_ap_set(simulate_block(spec).block, "ebner12"), AdjustOptions(cofactors="selected", **EXACT))
+    prec = res.precision
+    rows = [i for _, _, i in ap_indices(res)]
+    fast = prec.point_cross_cofactors(rows)
+    assert not fast.flags.writeable and prec.point_cross_cofactors(rows) is fast  # kept for the next caller
+    qw = (prec.normal.W.T @ prec.Qcc.dense()[rows].T).T.reshape(len(rows), -1, 3)
+    ref = -np.einsum("kpa,pab->kpb", qw, prec.Vinv)
+    np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+    assert prec.point_cross_cofactors(rows[:2]).shape == (2,) + ref.shape[1:]

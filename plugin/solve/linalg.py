@@ -1073,6 +1073,18 @@ class BlockSchur:
         h = np.matmul(L, _t(a))
         return 0.5 * (h + _t(h))
 
+    def w_dot(self, q: np.ndarray) -> np.ndarray:
+        """(q W)ᵀ per point (m, 3, len(q)) for rows q (·, n) over the reduced unknowns: W_e sparse, W_g as
+        the dense block it is (``w_sparse`` would hold its 3 m g entries as a sparse matrix)."""
+        st = self.st
+        n, g, k = (st.n_img if st.eo else 0), st.n_glob, len(q)
+        out = np.zeros((3 * st.n_pt, k))
+        if n:
+            out += self.we_sparse().T @ np.ascontiguousarray(q[:, : 6 * n].T)
+        if g:
+            out += self.Wg.reshape(-1, g) @ np.ascontiguousarray(q[:, 6 * n :].T)
+        return out.reshape(-1, 3, k)
+
     def point_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray:
         """Q_pp = V⁻¹ + V⁻¹ W_pᵀ Qcc W_p V⁻¹ per point (m, 3, 3), from the Qcc blocks the point touches.
 

@@ -20,7 +20,7 @@ from .adjust_options import AdjustOptions
 from .cofactors import Cofactors, DenseCofactors, cofactor_matrix
 from .layout import Layout
 from .linalg import inv3
-from .normal_equations import NormalEquations, checked_rank
+from .normal_equations import BlockNormalEquations, NormalEquations, checked_rank
 
 __all__ = ["Precision", "estimate_precision"]
 
@@ -43,7 +43,7 @@ class Precision:
     point_cov: np.ndarray | None = None
     Vinv: np.ndarray | None = None
     point_ids: np.ndarray | None = None
-    _memo: dict = field(default_factory=dict, repr=False)  # the residual cofactors, asked for three times
+    _memo: dict = field(default_factory=dict, repr=False)  # residual and AP-point cofactors, asked for thrice
 
     @property
     def complete(self) -> bool:
@@ -94,11 +94,27 @@ class Precision:
         return self._memo["qvv"]
 
     def point_cross_cofactors(self, rows: list[int]) -> np.ndarray:
-        """Q_kp = −(Qcc W V⁻¹)_kp (len(rows), n_pt, 3): cofactors of the reduced unknowns ``rows`` with the points."""
+        """Q_kp = −(Qcc W V⁻¹)_kp (len(rows), n_pt, 3): cofactors of the reduced unknowns ``rows`` with the points.
+
+        The last rows asked for are kept (read-only): the statistics, the AP effects and the doming
+        check each ask for those of every AP.
+        """
+        key = tuple(int(r) for r in rows)
+        kept = self._memo.get("cross")
+        if kept is None or kept[0] != key:
+            out = self._point_cross_cofactors(rows)
+            out.setflags(write=False)
+            self._memo["cross"] = kept = (key, out)
+        return kept[1]
+
+    def _point_cross_cofactors(self, rows: list[int]) -> np.ndarray:
         q = self._need_qcc().rows(rows)  # (k, n): rows of the symmetric Qcc
         m = len(self.Vinv)
-        qw = (self.normal.W.T @ q.T).T.reshape(len(rows), m, 3)
-        return -np.einsum("kpa,pab->kpb", qw, self.Vinv)  # V⁻¹ symmetric
+        if isinstance(self.normal, BlockNormalEquations):  # no sparse W with its dense camera-wide rows
+            qw = self.normal.blocks.w_dot(q)
+        else:
+            qw = np.ascontiguousarray((self.normal.W.T @ q.T).reshape(m, 3, len(rows)))
+        return np.ascontiguousarray(-np.matmul(self.Vinv, qw).transpose(2, 0, 1))  # V⁻¹ (q W)ᵀ per point
 
 
 def estimate_precision(
