@@ -2,8 +2,9 @@
 
 One job a module: ``frames`` (axes, pixels ↔ image coordinates, distortion
 modes), ``checks`` / ``parse_binary`` / ``parse_text`` / ``validate`` (the model
-files checked before pycolmap reads them), ``read`` (model folder → validated
-Reconstruction → block), ``convert`` (Reconstruction ↔ ``Block``), ``flight``
+files checked before pycolmap reads them), ``arrays`` (the keypoints and points
+as arrays, from that check's parse), ``read`` (model folder → validated
+Reconstruction and its arrays → block), ``convert`` (Reconstruction ↔ ``Block``), ``flight``
 (flight axis, image base), ``cameras`` (COLMAP cameras of a block), ``fit``
 (a COLMAP model fitted to the AP field), ``write`` (models written
 atomically), ``undistort`` (PINHOLE images), ``native`` (COLMAP's own bundle
