@@ -928,7 +928,7 @@ class BlockSchur:
             it = np.int32 if max(int(first[-1]), 2 * nb) < 2**31 - 1 else np.int64
             tk = np.repeat(t, t)  # the track length of each observation, point order
             rank = np.arange(k) - np.repeat(st.pt_starts[:-1], t)  # its place in the track
-            rank_o, row_o = np.empty(k, np.int64), np.empty(k, np.int64)
+            rank_o, row_o = np.empty(k, it), np.empty(k, it)
             rank_o[st.pt_order] = rank
             row_o[st.pt_order] = np.repeat(first[:-1], t) + rank * tk  # the first pair of its run
             pa, pb = st.pair_a, st.pair_b
@@ -1016,8 +1016,7 @@ class BlockSchur:
             out["Qpp"] += _bsr_dot(YT, np.arange(hi - lo), pstart, out["X"])
         if g:
             mc = p1 - p0
-            qy = (sh["Qgg"] @ np.ascontiguousarray(Yg.transpose(1, 0, 2)).reshape(g, -1)).reshape(g, mc, 3)
-            qyT = qy.transpose(1, 2, 0)  # (Q_gg Y_g)ᵀ (mc, 3, g)
+            qyT = sdot(_t(Yg).reshape(-1, g), sh["Qgg"]).reshape(mc, 3, g)  # (Q_gg Y_g)ᵀ, Q_gg symmetric
             P = np.zeros((mc, 3, g))  # Σ_o Y_o Q[i_o, g] per point
             if n and hi > lo:
                 P = _bsr_dot(YT, st.obs_image[obs], pstart, sh["Qeg"])
