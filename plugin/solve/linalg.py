@@ -1004,11 +1004,12 @@ class BlockSchur:
         lo, hi = int(st.pt_starts[p0]), int(st.pt_starts[p1])
         pstart = st.pt_starts[p0 : p1 + 1] - lo
         V = Vinv[p0:p1]
-        out.update(Qpp=V.copy(), X=None, Cg=None)
+        out.update(Qpp=V.copy(), X=None, Cg=None, B=self.B.take(obs, axis=0), A=None)
         if n and hi > lo:
             bl, first = pairs
             e0, e1 = int(first[p0]), int(first[p1])
-            YT = np.matmul(V.take(loc, axis=0), self.WeT.take(obs, axis=0))  # (c, 3, 6)
+            out["A"] = self.A.take(obs, axis=0)  # gathered once for Y and the point terms (W_eᵀ = Bᵀ A)
+            YT = np.matmul(np.matmul(V.take(loc, axis=0), _t(out["B"])), out["A"])  # (c, 3, 6)
             tk = np.repeat(t, t)
             runs = np.concatenate([[0], np.cumsum(tk)])  # each observation: t pairs, its track's observations
             src = np.arange(e1 - e0) - np.repeat(runs[:-1] - pstart[loc], tk)
@@ -1034,11 +1035,11 @@ class BlockSchur:
         obs = rc["obs"]
         K = np.zeros((len(obs), 2, 3))
         if rc["X"] is not None:
-            K -= np.matmul(self.A.take(obs, axis=0), rc["X"])
+            K -= np.matmul(rc["A"], rc["X"])
         if st.n_glob:
             K += np.matmul(self._camera_rows_of(obs), rc["Cg"].take(rc["loc"], axis=0))
         K *= 2.0
-        K += np.matmul(self.B.take(obs, axis=0), rc["Qpp"].take(rc["loc"], axis=0))
+        K += np.matmul(rc["B"], rc["Qpp"].take(rc["loc"], axis=0))
         return K
 
     def _range_observation_cofactors(self, sh: dict, rb: dict, terms: np.ndarray) -> np.ndarray:
