@@ -220,8 +220,9 @@ def test_ts_ratios_equal_the_sparse_form(adjusted_blocks, which):
     for k in (1, 3, 5):
         cell = _sub_areas(res, k)
         new, old = _mean_variance_ratios(res, cell, k * k, r), _ratios_with_sparse_products(res, cell, k * k, r)
-        # the same sums; on small blocks numpy gives the old y - W vp another memory layout (it reuses a
-        # temporary only from 256 KiB on), so the column sums after it round differently: 1e-13 here
+        # the same sums, but W vp from W_e and W_g (not the sparse W) rounds in another order, and on
+        # small blocks numpy gave the old y - W vp another memory layout (it reuses a temporary only
+        # from 256 KiB on): the ratios, q = zᵀz − yᵀQy − pᵀV⁻¹p with cancellation, agree to 1e-13
         np.testing.assert_allclose(new, old, rtol=1e-11, atol=0)
 
 
@@ -468,3 +469,12 @@ def test_undistortion_as_it_was(model, params):
         return n
 
     assert np.array_equal(_undistort_precise(cam, uv), as_it_was(uv))
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["one camera", "two cameras"])
+def test_w_times_equals_the_sparse_w(adjusted_blocks, which):
+    from orthoap.quality.statistics import _w_times
+
+    ne = adjusted_blocks[which].precision.normal
+    vp = np.random.default_rng(3).normal(size=(ne.W.shape[1], 7))
+    np.testing.assert_allclose(_w_times(ne, vp), ne.W @ vp, rtol=1e-13, atol=1e-13 * np.abs(ne.W @ vp).max())

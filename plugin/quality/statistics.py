@@ -293,6 +293,22 @@ def _jacobian_t_z(ne, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) -> tupl
     return (ne.Jc.T @ Z).toarray(), (ne.Jp.T @ Z).toarray()
 
 
+def _w_times(ne, vp: np.ndarray) -> np.ndarray:
+    """W vp (n, c) for vp (3m, c): from the blocks where the normal equations have them (W_e as the solver's
+    own sparse matrix, W_g dense), not from the sparse W, which nothing else of an analysis builds."""
+    bs = getattr(ne, "blocks", None)
+    if bs is None:
+        return ne.W @ vp
+    st = bs.st
+    n, g = (st.n_img if st.eo else 0), st.n_glob
+    out = np.empty((6 * n + g, vp.shape[1]))
+    if n:
+        out[: 6 * n] = bs.we_sparse() @ vp
+    if g:
+        out[6 * n :] = bs.Wg.reshape(-1, g).T @ vp
+    return out
+
+
 def _mean_variance_ratios(res: AdjustmentResult, cell: np.ndarray, n_cells: int, r: np.ndarray) -> np.ndarray:
     """Σ rᵢ dᵢ² / (d_gᵀ Q_ṽṽ d_g) of every sub-area g and axis (n_cells, 2) (1 for uncorrelated residuals).
 
@@ -315,7 +331,7 @@ def _mean_variance_ratios(res: AdjustmentResult, cell: np.ndarray, n_cells: int,
         c1 = min(n_col, c0 + step)
         y, p = _jacobian_t_z(ne, d, cols, c0, c1)  # Jcᵀ Z (n, c), Jpᵀ Z (3m, c), Fortran order
         vp = np.matmul(Vinv, p.reshape(m, 3, -1)).reshape(3 * m, -1)
-        y -= ne.W @ vp
+        y -= _w_times(ne, vp)
         qy = prec.Qcc.dot(y).reshape(y.shape)
         q[c0:c1] = zz[c0:c1] - np.sum(y * qy, axis=0) - np.sum(p * vp, axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
