@@ -33,7 +33,9 @@ def adjusted(tmp_path_factory):
     gc = read_ground_control(p.gcp)
     blk = georeference(read_reconstruction(p.model), gc, GeorefOptions(check_names=tuple(p.check))).block
     blk = with_ap_set(blk, "ebner12")
-    return blk, adjust(blk, AdjustOptions())
+    # to a zero step: the precision (from the state one step back, REUSE_STEP_SIGMA) is then the final state's,
+    # where the generic normal equations below are built
+    return blk, adjust(blk, AdjustOptions(step_sigma_tol=0.0, ftol=0.0, step_tol=0.0))
 
 
 def test_light_estimates_equal_the_full_ones(adjusted):
