@@ -179,7 +179,8 @@ class Factor:
             d = lu.U.diagonal()
             if np.any(d <= 0):
                 return None
-            L = (lu.L.tocsc() @ sp.diags(np.sqrt(d))).tocsc()
+            L = lu.L.tocsc()
+            L.data *= np.repeat(np.sqrt(d), np.diff(L.indptr))  # L D^½: column j scaled by √d_j, in place
             perm = np.argsort(lu.perm_c)
         else:
             return None
