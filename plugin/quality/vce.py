@@ -312,12 +312,13 @@ def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws
     return res, est, qpp
 
 
-def _settled(opt: VCEOptions, est: dict) -> bool:
-    return all(opt.settled(np.sqrt(q / r), r) for q, r, _ in est.values() if r >= opt.min_redundancy and q > 0)
-
-
 def _factors(opt: VCEOptions, est: dict) -> dict:
+    """σ̂/σ of every group that is estimated (redundancy share ≥ min_redundancy)."""
     return {g: float(np.sqrt(q / r)) for g, (q, r, _) in est.items() if r >= opt.min_redundancy and q > 0}
+
+
+def _settled(opt: VCEOptions, est: dict) -> bool:
+    return all(opt.settled(f, est[g][1]) for g, f in _factors(opt, est).items())
 
 
 def _one_step_round(current: Block, masks: dict, aopt: AdjustOptions, ws: Workspace):
@@ -389,7 +390,7 @@ def estimate_variance_components(
             res.iterations,
             ", ".join(f"{g} σ̂/σ {f:.3g}" for g, f in factors.items()),
         )
-        settled = all(opt.settled(f, est[g][1]) for g, f in factors.items())
+        settled = _settled(opt, est)
         if full and (settled or final):
             converged = settled
             break
@@ -407,7 +408,7 @@ def estimate_variance_components(
     groups = []
     for g in masks:
         q, r, n = est[g]
-        f = np.sqrt(q / r) if r >= opt.min_redundancy and q > 0 else None
+        f = factors.get(g)  # the final round's
         s_now = _median_sigma(res.block, masks, g)
         s_hat = s_now * f if f is not None else None
         groups.append(

@@ -174,6 +174,11 @@ def _observation_count(block: Block, lay: Layout, w: Weights) -> int:
     return n + int(np.count_nonzero(w.prior)) * lay.has_exterior
 
 
+def _unknown_count(lay: Layout) -> int:
+    """Reduced unknowns and free point coordinates."""
+    return lay.n + int(lay.free_point.sum())
+
+
 def _stop_status(opt: AdjustOptions, max_move: float, sigma_ref: float, step_sigma: float, damped: bool, rel: float):
     """The termination status after an accepted step (``TERMINATION_MESSAGES``; 0: go on)."""
     if max_move <= opt.step_tol * sigma_ref:
@@ -203,8 +208,7 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
     # The rank check runs on the undamped reduced matrix of the start values (and again for the
     # covariance); the first trial step is the undamped one from its factorisation.
     first, checked = checked_first_step(normal, layout, opt.rank_tol, opt.solver)  # checked: of ``normal``
-    n_obs = _observation_count(block, layout, w)
-    n_unk = layout.n + int(layout.free_point.sum())
+    n_obs, n_unk = _observation_count(block, layout, w), _unknown_count(layout)
     red = n_obs - n_unk
     cost = normal.cost
     lam = opt.initial_damping
@@ -385,8 +389,7 @@ def gauss_newton_step(
     if not (np.isfinite(new_cost) and new_cost <= normal.cost):
         return None
     gain = (normal.cost - new_cost) / pred if pred > 0 else 1.0
-    n_obs = _observation_count(block, layout, w)
-    n_unk = layout.n + int(layout.free_point.sum())
+    n_obs, n_unk = _observation_count(block, layout, w), _unknown_count(layout)
     red = n_obs - n_unk
     sigma0 = float(np.sqrt(new_cost / red)) if red > 0 else float("nan")
     rel = (normal.cost - new_cost) / max(normal.cost, 1e-300)
