@@ -19,7 +19,7 @@ ALLOWED = {
     "quality": {"model", "solve", "quality"},
     "report": {"model", "solve", "quality", "report"},
 }
-SHARED = {"errors", "atomic", "memory", "progress"}
+SHARED = {"errors", "atomic", "memory", "progress", "compiled"}
 
 
 def _imports(path: Path, package: str) -> set[str]:

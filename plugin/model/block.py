@@ -15,6 +15,7 @@ compared with the adjusted points afterwards.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -49,7 +50,7 @@ def _i(a, name):
     a = np.asarray(a)
     if a.ndim != 1 or (a.size and not np.issubdtype(a.dtype, np.integer)):
         raise BlockError(f"{name} must be a 1-D integer index array")
-    return a.astype(np.int64)
+    return a.astype(np.int64, copy=False)
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,26 @@ class Block:
             s(self, "prior_cov", None if cov.size == 0 and len(self.prior_image) == 0 else cov)
         s(self, "cameras", list(self.cameras))
         self.check()
+
+    def with_state(self, **state) -> Block:
+        """A copy with a new state (any of C, R, X, cameras); the new arrays' shapes and finiteness are
+        checked, everything else is shared with this block (the adjustment's per-step update)."""
+        out = copy.copy(self)
+        for name, value in state.items():
+            if name == "cameras":
+                value = list(value)
+                if len(value) != len(self.cameras):
+                    raise BlockError(f"{len(value)} cameras given for a block of {len(self.cameras)}")
+            elif name in ("C", "R", "X"):
+                value = np.asarray(value, dtype=float)
+                if value.shape != getattr(self, name).shape:
+                    raise BlockError(f"{name} has shape {value.shape}, the block's is {getattr(self, name).shape}")
+                if not np.all(np.isfinite(value)):
+                    raise BlockError(f"{name} holds NaN or inf")
+            else:
+                raise TypeError(f"with_state takes C, R, X and cameras, not {name!r}")
+            object.__setattr__(out, name, value)
+        return out
 
     # sizes
     @property

@@ -303,7 +303,6 @@ def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndar
     first, io, n_ap = col
     k, e6, g = block.n_obs, (6 if eo else 0), 3 * io + n_ap
     oi = block.obs_image
-    RT, p, c, inv_z, f, ideal, xy = _project(block)
     # Camera-wide columns each image row depends on (local to the camera): c and x0 / y0, then the APs
     # whose Δx / Δy is not identically zero.
     ap_cam = next((cam.ap for cam in block.cameras if cam.ap.n), None) if n_ap else None
@@ -311,42 +310,11 @@ def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndar
     apy = np.flatnonzero(np.any(ap_cam.cy != 0, axis=(1, 2))) if n_ap else np.zeros(0, np.int64)
     cx = np.concatenate([[0, 1] if io else [], 3 * io + apx]).astype(np.int64)
     cy = np.concatenate([[0, 2] if io else [], 3 * io + apy]).astype(np.int64)
-    jx, jy = np.empty((k, len(cx))), np.empty((k, len(cy)))
-    dd = None
-    for j, cam in enumerate(block.cameras):
-        if cam.ap.n == 0:
-            continue
-        idx = _cam_rows(block, j)
-        mono = _monomials(cam.ap, ideal[idx, 0], ideal[idx, 1])
-        delta, ddj = ap_delta(cam.ap, cam.ap_values, mono, True)
-        xy[idx] += delta
-        if dd is None:
-            dd = np.zeros((k, 2, 2))
-        dd[idx] = ddj
-        if n_ap:  # one camera (checked above): its rows are all observations
-            Cx = cam.ap.cx.reshape(cam.ap.n, -1)[apx].T
-            Cy = cam.ap.cy.reshape(cam.ap.n, -1)[apy].T
-            jx[:, 2 * io :] = _tall(mono, Cx)
-            jy[:, 2 * io :] = _tall(mono, Cy)
-        del mono
-    r = (xy - block.obs_xy) * w_obs
-    m = _d_ideal(f, inv_z, ideal, dd)
-    B = np.matmul(m, RT)  # ∂/∂X
-    A = None
-    if eo:
-        A = np.empty((k, 2, 6))
-        np.negative(B, out=A[:, :, :3])
-        _rot_part(m, p, A[:, :, 3:6])
-        A *= w_obs[:, :, None]
-    if io:
-        d_c = ideal / c[:, None]
-        if dd is not None:
-            d_c = d_c + np.einsum("kab,kb->ka", dd, d_c)
-        jx[:, 0], jx[:, 1] = d_c[:, 0], 1.0
-        jy[:, 0], jy[:, 1] = d_c[:, 1], 1.0
-    jx *= w_obs[:, 0, None]
-    jy *= w_obs[:, 1, None]
-    B *= w_obs[:, :, None]
+    Cx = ap_cam.cx.reshape(ap_cam.n, -1)[apx].T if n_ap else None
+    Cy = ap_cam.cy.reshape(ap_cam.n, -1)[apy].T if n_ap else None
+    from .collinearity_loops import weighted_rows  # numba: imported with the first Jacobian
+
+    r, A, B, jx, jy = weighted_rows(block, w_obs, eo, bool(io), Cx, Cy)
 
     def build() -> sp.csr_matrix:
         """Jc as CSR: row 2o the x row (EO columns, then ``cx``), row 2o + 1 the y row."""

@@ -91,7 +91,7 @@ def _apply(block: Block, lay: Layout, dc: np.ndarray, dp: np.ndarray, exact_simi
         if new:
             cams[j] = replace(cam, **new)
     changes["cameras"] = cams
-    return replace(block, **changes)
+    return block.with_state(**changes)
 
 
 @dataclass(frozen=True)

@@ -438,23 +438,6 @@ class SchurStructure:
     symbolic: object = None  # CHOLMOD analysis of the pattern (set by ``factor``)
     symbolic_n: int = -1
     cache: dict = field(default_factory=dict)  # derived index arrays of this graph, filled on first use
-    _obs_chunks: list | None = None
-
-    def obs_chunks(self) -> list:
-        """Contiguous observation ranges with their images and points compacted.
-
-        Each entry: (rows slice, images, local image of each row, points, local point of each row);
-        segment sums in observation order need no gather.
-        """
-        if self._obs_chunks is None:
-            out = []
-            for a in range(0, len(self.obs_image), _CHUNK):
-                sl = slice(a, min(len(self.obs_image), a + _CHUNK))
-                ui, ii = np.unique(self.obs_image[sl], return_inverse=True)
-                up, ip = np.unique(self.obs_point[sl], return_inverse=True)
-                out.append((sl, ui, ii, up, ip))
-            self._obs_chunks = out
-        return self._obs_chunks
 
     @property
     def n(self) -> int:
@@ -627,39 +610,6 @@ def inv3(V: np.ndarray) -> np.ndarray:
     return out
 
 
-def _chunks(order: np.ndarray, starts: np.ndarray, chunk: int = _CHUNK):
-    """(rows, per-row local segment, segment numbers) per chunk of ``order`` split at segment boundaries.
-
-    ``rows`` is a slice when ``order`` is the identity (no gather needed).
-    """
-    nonempty = np.flatnonzero(starts[1:] > starts[:-1])
-    s = starts[nonempty]
-    identity = len(order) == 0 or (order[0] == 0 and order[-1] == len(order) - 1 and np.all(np.diff(order) == 1))
-    for lo, hi in _cuts(s, int(starts[-1]), chunk):
-        a, b = int(s[lo]), int(s[hi]) if hi < len(s) else int(starts[-1])
-        rows = slice(a, b) if identity else order[a:b]
-        local = np.repeat(np.arange(hi - lo), np.diff(np.append(s[lo:hi], b)))
-        yield rows, local, nonempty[lo:hi]
-
-
-def seg_outer(X: np.ndarray, Y: np.ndarray, seg: np.ndarray, n_seg: int) -> np.ndarray:
-    """Σ over the rows k with seg[k] = s of X_kᵀ Y_k: X (c, R, a), Y (c, R, b) → (n_seg, a, b).
-
-    One sparse × dense product (scipy's compiled kernel on 32-bit indices), much
-    faster than a batched matmul followed by a segment reduction.
-    """
-    c, R, a = X.shape
-    b = Y.shape[2]
-    it = np.int32 if a * n_seg < 2**31 - 1 and c * R * a < 2**31 - 1 else np.int64
-    idx = np.empty((c, R, a), it)
-    idx[...] = (a * seg).astype(it)[:, None, None] + np.arange(a, dtype=it)
-    E = sp.csr_matrix(
-        (np.ascontiguousarray(X).ravel(), idx.ravel(), np.arange(0, c * R * a + 1, a, dtype=it)),
-        shape=(c * R, a * n_seg),
-    )
-    return (E.T @ np.ascontiguousarray(Y).reshape(c * R, b)).reshape(n_seg, a, b)
-
-
 class BlockSchur:
     """Weighted normal equations of one state in blocks, and the damped reduced system.
 
@@ -667,63 +617,28 @@ class BlockSchur:
     coordinates), cams: the camera-wide blocks, r (k, 2): weighted residuals.
     Normal blocks: U_ee (n, 6, 6), U_eg (n, 6, g), U_gg (g, g), W_eᵀ (k, 3, 6) =
     BᵀA per observation, W_g (m, 3, g) = Σ BᵀJ_g per point, V (m, 3, 3),
-    gradients gc = −Jcᵀr and gp = −Jpᵀr. All sums run once over the
-    observations in their own order (``SchurStructure.obs_chunks``). Callers may
-    add pseudo-observations to U_ee, gc, V and gp before ``reduced``.
+    gradients gc = −Jcᵀr and gp = −Jpᵀr. The sums are the compiled loops of
+    ``kernels`` (per point and per image, two threads). Callers may add
+    pseudo-observations to U_ee, gc, V and gp before ``reduced``.
     """
 
     def __init__(self, st: SchurStructure, A, B: np.ndarray, cams: list[CameraBlock], r: np.ndarray):
         self.st, self.cams, self.A, self.B = st, cams, A, B
         self._we = None
-        n, m, g = (st.n_img if st.eo else 0), st.n_pt, st.n_glob
-        k = len(B)
-        self.Ugg = np.zeros((g, g))
-        self.WeT = np.empty((k, 3, 6)) if n else np.zeros((k, 3, 0))
-        one = len(cams) == 1 and cams[0].g == g and len(cams[0].obs) == k
-        # Per image row (x, then y): [V | −gp | W_g on that row's columns] per point,
-        # [U_ee | −gc_e | U_eg on that row's columns] per image.
-        cols = (cams[0].cx, cams[0].cy) if one else (np.arange(g), np.arange(g))
-        pv = [np.zeros((m, 3, 4 + len(c))) for c in cols]
-        ue = [np.zeros((n, 6, 7 + len(c))) for c in cols]
-        ugg = [np.zeros((len(c), len(c))) for c in cols]
-        gcg = [np.zeros(len(c)) for c in cols]
+        from . import kernels  # numba: imported with the first normal equations, not with the package
 
-        def row_sums(row: int) -> None:  # the x rows, then the y rows (two threads gained nothing measurable)
-            for sl, ui, ii, up, ip in st.obs_chunks():
-                jr = (cams[0].jx if row == 0 else cams[0].jy)[sl] if one else self._camera_rows(sl, k)[:, row]
-                Br = np.ascontiguousarray(B[sl, row : row + 1])  # (c, 1, 3)
-                rr = r[sl, row, None, None]  # (c, 1, 1)
-                pv[row][up] += seg_outer(Br, np.concatenate([Br, rr, jr[:, None, :]], axis=2), ip, len(up))
-                if g:
-                    ugg[row] += tdot(jr, jr)
-                    gcg[row] += tdot(jr, rr.ravel())
-                if n:
-                    Ar = np.ascontiguousarray(A[sl, row : row + 1])
-                    ue[row][ui] += seg_outer(Ar, np.concatenate([Ar, rr, jr[:, None, :]], axis=2), ii, len(ui))
-                if n and row == 0:
-                    self.WeT[sl] = np.matmul(_t(B[sl]), A[sl])
-
-        row_sums(0)
-        row_sums(1)
-        gcg_full = np.zeros(g)
-        for row in (0, 1):
-            self.Ugg[np.ix_(cols[row], cols[row])] += ugg[row]
-            gcg_full[cols[row]] += gcg[row]
-        self.V = pv[0][:, :, :3] + pv[1][:, :, :3]
-        self.gp = -(pv[0][:, :, 3] + pv[1][:, :, 3])
-        self.Wg = np.empty((m, 3, g))
-        if g:  # scatter each row's columns: a product with a 0/1 matrix, in pieces, beats fancy indexing here
-            sel = np.zeros((len(cols[0]) + len(cols[1]), g))
-            sel[np.arange(len(sel)), np.concatenate(cols)] = 1.0
-            for a in range(0, m, _CHUNK // 4):
-                both = np.concatenate([pv[0][a : a + _CHUNK // 4, :, 4:], pv[1][a : a + _CHUNK // 4, :, 4:]], axis=2)
-                self.Wg[a : a + _CHUNK // 4] = sdot(both.reshape(-1, len(sel)), sel).reshape(-1, 3, g)
-        pv.clear()
-        self.Uee = ue[0][:, :, :6] + ue[1][:, :, :6]
-        self.Ueg = np.zeros((n, 6, g))
-        for row in (0, 1):
-            self.Ueg[:, :, cols[row]] += ue[row][:, :, 7:]
-        self.gc = np.concatenate([-(ue[0][:, :, 6] + ue[1][:, :, 6]).ravel(), -gcg_full])
+        n, m, g, k = (st.n_img if st.eo else 0), st.n_pt, st.n_glob, len(B)
+        jx, jy, cam = kernels.camera_table(cams, k, g)
+        r = np.ascontiguousarray(r)
+        self.V, self.gp, self.Wg, WeT, self.Ugg, gcg = kernels.point_sums(
+            A if n else None, B, r, jx, jy, cam, st.pt_order, st.pt_starts, m, g
+        )
+        self.WeT = WeT if n else np.zeros((k, 3, 0))
+        if n:
+            self.Uee, self.Ueg, gce = kernels.image_sums(A, r, jx, jy, cam, st.img_order, st.img_starts, n, g)
+        else:
+            self.Uee, self.Ueg, gce = np.zeros((0, 6, 6)), np.zeros((0, 6, g)), np.zeros((0, 6))
+        self.gc = np.concatenate([gce.ravel(), gcg])
 
     def jc_dot(self, dc: np.ndarray) -> np.ndarray:
         """Jc dc (2k,) from the blocks: A_o dc_e(image o) + J_g,o dc_g."""
@@ -737,15 +652,6 @@ class BlockSchur:
             out[cb.obs, 0] += sdot(cb.jx, dg[cb.cx])
             out[cb.obs, 1] += sdot(cb.jy, dg[cb.cy])
         return out.ravel()
-
-    def _camera_rows(self, sl: slice, k: int) -> np.ndarray:
-        """The camera-wide Jacobian of the observations ``sl`` as (c, 2, g) (zero where a camera has none)."""
-        g = self.st.n_glob
-        out = np.zeros((sl.stop - sl.start, 2, g))
-        for cb in self.cams:
-            lo, hi = np.searchsorted(cb.obs, [sl.start, sl.stop])
-            out[cb.obs[lo:hi] - sl.start, :, cb.col : cb.col + cb.g] = cb.dense(slice(lo, hi))
-        return out
 
     def camera_rows(self, obs: np.ndarray) -> np.ndarray:
         """The camera-wide Jacobian rows (len(obs), 2, g) of the observations ``obs`` (any order)."""
@@ -843,51 +749,45 @@ class BlockSchur:
             Vd[:, [0, 1, 2], [0, 1, 2]] *= 1.0 + lam
         return inv3(Vd)
 
-    def _yt(self, Vinv: np.ndarray) -> np.ndarray:
-        """(W_e V⁻¹)ᵀ = V⁻¹ W_eᵀ per observation (k, 3, 6)."""
-        return np.matmul(Vinv[self.st.obs_point], self.WeT)
-
     def reduced(self, lam: float, Vinv: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """(S, rhs): S = U + λ diag U − W V_λ⁻¹ Wᵀ as its upper triangle (CSR), rhs = gc − W V_λ⁻¹ gp."""
+        from . import kernels
+
         st = self.st
-        n, g = (st.n_img if st.eo else 0), st.n_glob
+        n, g, m = (st.n_img if st.eo else 0), st.n_glob, st.n_pt
         u = np.matmul(Vinv, self.gp[:, :, None])  # (m, 3, 1)
         blocks = np.zeros((len(st.block_row), 6, 6))
         seg = self.Ueg.copy()
         rhs_e = self.gc[: 6 * n].reshape(n, 6).copy()
+        Sgg = self.Ugg.copy()
+        rhs_g = self.gc[6 * n :].copy()
         if n:
             blocks[st.diag_block] = self.Uee
             if lam > 0:
                 d = np.arange(6)
                 blocks[st.diag_block[:, None], d, d] += lam * self.Uee[:, d, d]
-            YT = self._yt(Vinv)
-            self._pair_sums(YT, blocks)
+            YT = kernels.observation_yt(Vinv, self.WeT, st.obs_point)
+            kernels.pair_block_sums(YT, self.WeT, st.pair_a, st.pair_b, st.pair_block_starts, blocks)
             del YT  # before the V⁻¹ W_g pieces: the peak memory is the larger of the two, not their sum
-            we = self.we_sparse()
-            rhs_e -= (we @ u.reshape(-1)).reshape(n, 6)  # W_e V⁻¹ gp
-        Sgg = self.Ugg.copy()
-        rhs_g = self.gc[6 * n :].copy()
+        if lam > 0 and g:
+            Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
         if g:
-            if lam > 0:
-                Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
             rhs_g -= tdot(self.Wg.reshape(-1, g), u.ravel())
-            # W_e V⁻¹ W_g (one sparse × dense product) and W_g V⁻¹ W_g, in pieces of columns of W_g
-            step = max(1, min(g, (1 << 23) // max(3 * len(self.Wg), 1)))  # pieces of at most 64 MB
-            for c0 in range(0, g, step):
-                cs = slice(c0, min(g, c0 + step))
-                zc = np.matmul(Vinv, self.Wg[:, :, cs]).reshape(-1, cs.stop - c0)  # V⁻¹ W_g (3m, c)
-                Sgg[:, cs] -= tdot(self.Wg.reshape(-1, g), zc)
-                if n:
-                    seg[:, :, cs] -= (we @ zc).reshape(n, 6, -1)
+        # W_e V⁻¹ gp, W_e V⁻¹ W_g and W_g V⁻¹ W_g, in pieces of columns of W_g (at most 64 MB each)
+        step = max(1, min(g, (1 << 23) // max(3 * m, 1)))
+        for c0 in range(0, max(g, 1), step):
+            cs = slice(c0, min(g, c0 + step))
+            zc = np.matmul(Vinv, self.Wg[:, :, cs])  # V⁻¹ W_g (m, 3, c)
+            if g:
+                Sgg[:, cs] -= tdot(self.Wg.reshape(-1, g), zc.reshape(3 * m, -1))
+            if n:
+                wu, wz = kernels.image_w_products(self.WeT, st.obs_point, st.img_order, st.img_starts, u[:, :, 0], zc)
+                seg[:, :, cs] -= wz
+                if c0 == 0:
+                    rhs_e -= wu
         src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
         return S, np.concatenate([rhs_e.ravel(), rhs_g])
-
-    def _pair_sums(self, YT: np.ndarray, blocks: np.ndarray) -> None:
-        """blocks −= Σ over the point-sharing observation pairs (a, b) of each block of Y_a W_bᵀ."""
-        st = self.st
-        for q, loc, sg in _chunks(np.arange(len(st.pair_a)), st.pair_block_starts):
-            blocks[sg] -= seg_outer(YT[st.pair_a[q]], self.WeT[st.pair_b[q]], loc, len(sg))
 
     def back(self, dc: np.ndarray, Vinv: np.ndarray) -> np.ndarray:
         """Point steps dp (m, 3) = V_λ⁻¹ (gp − Wᵀ dc)."""
@@ -897,8 +797,9 @@ class BlockSchur:
         if n:
             dce = dc[: 6 * n].reshape(n, 6, 1)
             oi = st.obs_image
-            for sl, _, _, up, ip in st.obs_chunks():
-                t[up] -= seg_outer(_t(self.WeT[sl]), dce[oi[sl]], ip, len(up))[:, :, 0]
+            from . import kernels
+
+            kernels.point_back(self.WeT, np.ascontiguousarray(dce[:, :, 0]), oi, st.pt_order, st.pt_starts, t)
         if g:
             t -= sdot(self.Wg.reshape(-1, g), dc[6 * n :]).reshape(-1, 3)
         return np.matmul(Vinv, t[:, :, None])[:, :, 0]

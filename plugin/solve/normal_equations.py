@@ -105,7 +105,9 @@ def _prior_residuals(block: Block, w: Weights) -> np.ndarray:
 
 def weighted_cost(block: Block, w: Weights) -> tuple[float, np.ndarray]:
     """(vᵀPv of every observation group, the weighted image residuals (k, 2)) at ``block``'s state."""
-    r = (predict(block).xy - block.obs_xy) * w.obs
+    from ..model.collinearity_loops import weighted_residuals  # numba: imported with the first cost
+
+    r = weighted_residuals(block, w.obs)
     cost = float(np.sum(r * r))
     if block.control_point.size:
         rc = (block.X[block.control_point] - block.control_xyz) * w.control

@@ -31,15 +31,19 @@ def similarity_of_displacements(P: np.ndarray, dP: np.ndarray) -> tuple[np.ndarr
     c = P.mean(axis=0)
     Q = P - c
     n = len(P)
-    # rows: δP_i = t + ω × q_i + ds q_i = t − [q_i]× ω + ds q_i
-    A = np.zeros((n, 3, 7))
-    A[:, :, :3] = np.eye(3)
-    A[:, :, 3:6] = -skew(Q)
-    A[:, :, 6] = Q
-    A = A.reshape(3 * n, 7)
-    N = A.T @ A
+    # rows: δP_i = t + ω × q_i + ds q_i = t − [q_i]× ω + ds q_i; their normal equations from sums over i
+    qq = np.einsum("ia,ib->ab", Q, Q)
+    s1, q2 = Q.sum(axis=0), float(np.trace(qq))
+    N = np.zeros((7, 7))
+    N[:3, :3] = n * np.eye(3)
+    N[:3, 3:6] = -skew(s1[None])[0]  # Σ −[q]×: zero for centred q, up to rounding
+    N[:3, 6] = s1
+    N[3:6, 3:6] = q2 * np.eye(3) - qq  # Σ [q]×ᵀ[q]×
+    N[6, 6] = q2  # ω and ds: Σ [q]×ᵀ q = 0
+    N = np.triu(N) + np.triu(N, 1).T
+    b = np.concatenate([dP.sum(axis=0), np.cross(Q, dP).sum(axis=0), [np.einsum("ia,ia->", Q, dP)]])
     scale = np.sqrt(np.maximum(np.diag(N), 1e-300))
-    x = np.linalg.lstsq((A / scale), dP.reshape(-1), rcond=1e-12)[0] / scale
+    x = np.linalg.lstsq(N / np.outer(scale, scale), b / scale, rcond=1e-12)[0] / scale
     return x[:3], x[3:6], float(x[6]), c
 
 

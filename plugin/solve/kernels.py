@@ -1,0 +1,245 @@
+"""Compiled loops of the block-structured normal equations (numba, no GIL, cached on disk).
+
+Each kernel runs over a range of images, points or image-pair blocks and adds into arrays its
+caller owns; ``each_range`` runs the ranges on two threads. A kernel that writes per-point
+sums loops over points (their observations through ``pt_order``), one that writes per-image
+sums over images, so two threads never write the same row.
+
+Conventions as in ``linalg.BlockSchur``: A (k, 2, 6) the weighted exterior-orientation rows,
+B (k, 2, 3) the point rows, r (k, 2) the weighted residuals; the camera-wide rows come packed
+by ``camera_table``. Sums are over both image rows.
+
+Compiled and cached as ``orthoap.compiled`` describes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..compiled import balanced_ranges, each_range, even_ranges, jit, workers
+
+__all__ = [
+    "camera_table",
+    "image_sums",
+    "point_sums",
+    "observation_yt",
+    "pair_block_sums",
+    "image_w_products",
+    "point_back",
+]
+
+
+@jit
+def _image_sums(A, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce):
+    ocb, orow, cxt, wx, cyt, wy = cam
+    for i in range(i0, i1):
+        for e in range(starts[i], starts[i + 1]):
+            o = order[e]
+            q, j = ocb[o], orow[o]
+            for row in range(2):
+                rr = r[o, row]
+                for a in range(6):
+                    Aa = A[o, row, a]
+                    for b in range(a, 6):
+                        Uee[i, a, b] += Aa * A[o, row, b]
+                    gce[i, a] -= Aa * rr
+                if q < 0:
+                    continue
+                if row == 0:
+                    w, J, cols = wx[q], jx, cxt[q]
+                else:
+                    w, J, cols = wy[q], jy, cyt[q]
+                for c in range(w):
+                    jc = J[j, c]
+                    col = cols[c]
+                    for a in range(6):
+                        Ueg[i, a, col] += A[o, row, a] * jc
+        for a in range(6):
+            for b in range(a):
+                Uee[i, a, b] = Uee[i, b, a]
+
+
+@jit
+def _point_sums(A, B, r, jx, jy, cam, order, starts, p0, p1, eo, V, gp, Wg, WeT, Ugg, gcg):
+    ocb, orow, cxt, wx, cyt, wy = cam
+    for p in range(p0, p1):
+        for e in range(starts[p], starts[p + 1]):
+            o = order[e]
+            q, j = ocb[o], orow[o]
+            if eo:
+                for a in range(3):
+                    for b in range(6):
+                        WeT[o, a, b] = B[o, 0, a] * A[o, 0, b] + B[o, 1, a] * A[o, 1, b]
+            for row in range(2):
+                rr = r[o, row]
+                for a in range(3):
+                    Ba = B[o, row, a]
+                    for b in range(a, 3):
+                        V[p, a, b] += Ba * B[o, row, b]
+                    gp[p, a] -= Ba * rr
+                if q < 0:
+                    continue
+                if row == 0:
+                    w, J, cols = wx[q], jx, cxt[q]
+                else:
+                    w, J, cols = wy[q], jy, cyt[q]
+                for c in range(w):
+                    jc = J[j, c]
+                    col = cols[c]
+                    for a in range(3):
+                        Wg[p, a, col] += B[o, row, a] * jc
+                    gcg[col] -= jc * rr
+                    for d in range(c, w):
+                        Ugg[col, cols[d]] += jc * J[j, d]
+        for a in range(3):
+            for b in range(a):
+                V[p, a, b] = V[p, b, a]
+
+
+@jit
+def _observation_yt(Vinv, WeT, op, o0, o1, YT):
+    for o in range(o0, o1):
+        p = op[o]
+        for s in range(3):
+            v0, v1, v2 = Vinv[p, s, 0], Vinv[p, s, 1], Vinv[p, s, 2]
+            for u in range(6):
+                YT[o, s, u] = v0 * WeT[o, 0, u] + v1 * WeT[o, 1, u] + v2 * WeT[o, 2, u]
+
+
+@jit
+def _pair_block_sums(YT, WeT, pa, pb, starts, q0, q1, blocks):
+    acc = np.empty((6, 6))
+    for q in range(q0, q1):
+        acc[:] = 0.0
+        for e in range(starts[q], starts[q + 1]):
+            a, b = pa[e], pb[e]
+            for u in range(6):
+                y0, y1, y2 = YT[a, 0, u], YT[a, 1, u], YT[a, 2, u]
+                for v in range(6):
+                    acc[u, v] += y0 * WeT[b, 0, v] + y1 * WeT[b, 1, v] + y2 * WeT[b, 2, v]
+        for u in range(6):
+            for v in range(6):
+                blocks[q, u, v] -= acc[u, v]
+
+
+@jit
+def _image_w_products(WeT, op, order, starts, i0, i1, u, Z, out_u, out_z):
+    c = Z.shape[2]
+    for i in range(i0, i1):
+        for e in range(starts[i], starts[i + 1]):
+            o = order[e]
+            p = op[o]
+            for a in range(6):
+                w0, w1, w2 = WeT[o, 0, a], WeT[o, 1, a], WeT[o, 2, a]
+                out_u[i, a] += w0 * u[p, 0] + w1 * u[p, 1] + w2 * u[p, 2]
+                for j in range(c):
+                    out_z[i, a, j] += w0 * Z[p, 0, j] + w1 * Z[p, 1, j] + w2 * Z[p, 2, j]
+
+
+@jit
+def _point_back(WeT, dce, oi, order, starts, p0, p1, t):
+    for p in range(p0, p1):
+        for e in range(starts[p], starts[p + 1]):
+            o = order[e]
+            i = oi[o]
+            for a in range(3):
+                s = 0.0
+                for b in range(6):
+                    s += WeT[o, a, b] * dce[i, b]
+                t[p, a] -= s
+
+
+def camera_table(cams, k: int, g: int):
+    """The camera-wide rows of ``linalg.CameraBlock`` s packed for the kernels.
+
+    Returns (jx (R, wx), jy (R, wy), cam): the blocks' rows stacked (zero-padded to the widest),
+    and cam = (block of each observation, −1 for none; its row in jx / jy; per block the
+    columns of its x rows among the g camera-wide unknowns, ascending, and their number; the
+    same for the y rows).
+    """
+    ocb, orow = np.full(k, -1, np.int64), np.zeros(k, np.int64)
+    nq = len(cams)
+    wx, wy = np.array([len(c.cx) for c in cams], np.int64), np.array([len(c.cy) for c in cams], np.int64)
+    cxt = np.zeros((max(nq, 1), max(wx, default=0)), np.int64)
+    cyt = np.zeros((max(nq, 1), max(wy, default=0)), np.int64)
+    for q, c in enumerate(cams):
+        cxt[q, : wx[q]], cyt[q, : wy[q]] = c.col + c.cx, c.col + c.cy
+        if np.any(np.diff(c.cx) <= 0) or np.any(np.diff(c.cy) <= 0):  # pragma: no cover - CameraBlock's order
+            raise AssertionError("the camera columns of a row must ascend")
+    if nq == 1 and len(cams[0].obs) == k:  # one camera block over every observation: no copy
+        ocb[:], orow[:] = 0, np.arange(k)
+        jx, jy = cams[0].jx, cams[0].jy
+    else:
+        first = np.concatenate([[0], np.cumsum([len(c.obs) for c in cams])]).astype(np.int64)
+        jx, jy = np.zeros((int(first[-1]), cxt.shape[1])), np.zeros((int(first[-1]), cyt.shape[1]))
+        for q, c in enumerate(cams):
+            ocb[c.obs], orow[c.obs] = q, first[q] + np.arange(len(c.obs))
+            jx[first[q] : first[q + 1], : wx[q]], jy[first[q] : first[q + 1], : wy[q]] = c.jx, c.jy
+    if not nq:
+        wx, wy = np.zeros(1, np.int64), np.zeros(1, np.int64)
+    return np.ascontiguousarray(jx), np.ascontiguousarray(jy), (ocb, orow, cxt, wx, cyt, wy)
+
+
+def image_sums(A, r, jx, jy, cam, order, starts, n: int, g: int):
+    """U_ee (n, 6, 6), U_eg (n, 6, g) and −J_eᵀr (n, 6) per image."""
+    Uee, Ueg, gce = np.zeros((n, 6, 6)), np.zeros((n, 6, g)), np.zeros((n, 6))
+
+    def one(i0: int, i1: int) -> None:
+        _image_sums(A, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce)
+
+    each_range(one, balanced_ranges(starts, workers()))
+    return Uee, Ueg, gce
+
+
+def point_sums(A, B, r, jx, jy, cam, order, starts, m: int, g: int):
+    """V (m, 3, 3), −J_pᵀr (m, 3), W_g (m, 3, g) per point, W_eᵀ (k, 3, 6) per observation (None
+    without A), U_gg (g, g) and −J_gᵀr (g,)."""
+    eo = A is not None
+    k = len(B)
+    V, gp, Wg = np.zeros((m, 3, 3)), np.zeros((m, 3)), np.zeros((m, 3, g))
+    WeT = np.empty((k, 3, 6)) if eo else np.zeros((1, 3, 6))
+    A_ = A if eo else np.zeros((1, 2, 6))
+
+    def one(p0: int, p1: int):
+        Ugg, gcg = np.zeros((g, g)), np.zeros(g)
+        _point_sums(A_, B, r, jx, jy, cam, order, starts, p0, p1, eo, V, gp, Wg, WeT, Ugg, gcg)
+        return Ugg, gcg
+
+    parts = each_range(one, balanced_ranges(starts, workers()))
+    Ugg = sum(p[0] for p in parts)
+    Ugg = np.triu(Ugg) + np.triu(Ugg, 1).T
+    return V, gp, Wg, (WeT if eo else None), Ugg, sum(p[1] for p in parts)
+
+
+def observation_yt(Vinv: np.ndarray, WeT: np.ndarray, obs_point: np.ndarray) -> np.ndarray:
+    """V⁻¹ W_eᵀ per observation (k, 3, 6)."""
+    YT = np.empty_like(WeT)
+    each_range(lambda o0, o1: _observation_yt(Vinv, WeT, obs_point, o0, o1, YT), even_ranges(len(WeT), workers()))
+    return YT
+
+
+def pair_block_sums(YT, WeT, pair_a, pair_b, pair_block_starts, blocks: np.ndarray) -> None:
+    """blocks[q] −= Σ over the pairs (a, b) of block q of YT_aᵀ W_eᵀ_b (in place)."""
+    each_range(
+        lambda q0, q1: _pair_block_sums(YT, WeT, pair_a, pair_b, pair_block_starts, q0, q1, blocks),
+        balanced_ranges(pair_block_starts, workers()),
+    )
+
+
+def image_w_products(WeT, obs_point, img_order, img_starts, u: np.ndarray, Z: np.ndarray):
+    """W_e u (n, 6) and W_e Z (n, 6, c) for u (m, 3) and Z (m, 3, c): sums over each image's observations."""
+    n = len(img_starts) - 1
+    out_u, out_z = np.zeros((n, 6)), np.zeros((n, 6, Z.shape[2]))
+    each_range(
+        lambda i0, i1: _image_w_products(WeT, obs_point, img_order, img_starts, i0, i1, u, Z, out_u, out_z),
+        balanced_ranges(img_starts, workers()),
+    )
+    return out_u, out_z
+
+
+def point_back(WeT, dce, obs_image, pt_order, pt_starts, t: np.ndarray) -> None:
+    """t[p] −= Σ over p's observations o of W_eᵀ_o δc_e(image of o) (in place)."""
+    each_range(
+        lambda p0, p1: _point_back(WeT, dce, obs_image, pt_order, pt_starts, p0, p1, t),
+        balanced_ranges(pt_starts, workers()),
+    )
