@@ -30,12 +30,15 @@ __all__ = [
 
 
 @jit
-def _image_sums(A, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce):
+def _image_sums(A, B, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce, WeT):
     ocb, orow, cxt, wx, cyt, wy = cam
     for i in range(i0, i1):
         for e in range(starts[i], starts[i + 1]):
             o = order[e]
             q, j = ocb[o], orow[o]
+            for a in range(3):
+                for b in range(6):
+                    WeT[o, a, b] = B[o, 0, a] * A[o, 0, b] + B[o, 1, a] * A[o, 1, b]
             for row in range(2):
                 rr = r[o, row]
                 for a in range(6):
@@ -60,16 +63,12 @@ def _image_sums(A, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce):
 
 
 @jit
-def _point_sums(A, B, r, jx, jy, cam, order, starts, p0, p1, eo, V, gp, Wg, WeT, Ugg, gcg):
+def _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg, Ugg, gcg):
     ocb, orow, cxt, wx, cyt, wy = cam
     for p in range(p0, p1):
         for e in range(starts[p], starts[p + 1]):
             o = order[e]
             q, j = ocb[o], orow[o]
-            if eo:
-                for a in range(3):
-                    for b in range(6):
-                        WeT[o, a, b] = B[o, 0, a] * A[o, 0, b] + B[o, 1, a] * A[o, 1, b]
             for row in range(2):
                 rr = r[o, row]
                 for a in range(3):
@@ -180,35 +179,34 @@ def camera_table(cams, k: int, g: int):
     return np.ascontiguousarray(jx), np.ascontiguousarray(jy), (ocb, orow, cxt, wx, cyt, wy)
 
 
-def image_sums(A, r, jx, jy, cam, order, starts, n: int, g: int):
-    """U_ee (n, 6, 6), U_eg (n, 6, g) and −J_eᵀr (n, 6) per image."""
-    Uee, Ueg, gce = np.zeros((n, 6, 6)), np.zeros((n, 6, g)), np.zeros((n, 6))
+def image_sums(A, B, r, jx, jy, cam, order, starts, n: int, g: int):
+    """U_ee (n, 6, 6), U_eg (n, 6, g) and −J_eᵀr (n, 6) per image, W_eᵀ = BᵀA (k, 3, 6) per observation.
+
+    Per image, because the observations of an image are contiguous in a COLMAP import (image-major):
+    this pass reads the per-observation rows in order.
+    """
+    Uee, Ueg, gce, WeT = np.zeros((n, 6, 6)), np.zeros((n, 6, g)), np.zeros((n, 6)), np.empty((len(B), 3, 6))
 
     def one(i0: int, i1: int) -> None:
-        _image_sums(A, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce)
+        _image_sums(A, B, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce, WeT)
 
     each_range(one, balanced_ranges(starts, workers()))
-    return Uee, Ueg, gce
+    return Uee, Ueg, gce, WeT
 
 
-def point_sums(A, B, r, jx, jy, cam, order, starts, m: int, g: int):
-    """V (m, 3, 3), −J_pᵀr (m, 3), W_g (m, 3, g) per point, W_eᵀ (k, 3, 6) per observation (None
-    without A), U_gg (g, g) and −J_gᵀr (g,)."""
-    eo = A is not None
-    k = len(B)
+def point_sums(B, r, jx, jy, cam, order, starts, m: int, g: int):
+    """V (m, 3, 3), −J_pᵀr (m, 3), W_g (m, 3, g) per point, U_gg (g, g) and −J_gᵀr (g,)."""
     V, gp, Wg = np.zeros((m, 3, 3)), np.zeros((m, 3)), np.zeros((m, 3, g))
-    WeT = np.empty((k, 3, 6)) if eo else np.zeros((1, 3, 6))
-    A_ = A if eo else np.zeros((1, 2, 6))
 
     def one(p0: int, p1: int):
         Ugg, gcg = np.zeros((g, g)), np.zeros(g)
-        _point_sums(A_, B, r, jx, jy, cam, order, starts, p0, p1, eo, V, gp, Wg, WeT, Ugg, gcg)
+        _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg, Ugg, gcg)
         return Ugg, gcg
 
     parts = each_range(one, balanced_ranges(starts, workers()))
     Ugg = sum(p[0] for p in parts)
     Ugg = np.triu(Ugg) + np.triu(Ugg, 1).T
-    return V, gp, Wg, (WeT if eo else None), Ugg, sum(p[1] for p in parts)
+    return V, gp, Wg, Ugg, sum(p[1] for p in parts)
 
 
 def observation_yt(Vinv: np.ndarray, WeT: np.ndarray, obs_point: np.ndarray) -> np.ndarray:

@@ -630,14 +630,13 @@ class BlockSchur:
         n, m, g, k = (st.n_img if st.eo else 0), st.n_pt, st.n_glob, len(B)
         jx, jy, cam = kernels.camera_table(cams, k, g)
         r = np.ascontiguousarray(r)
-        self.V, self.gp, self.Wg, WeT, self.Ugg, gcg = kernels.point_sums(
-            A if n else None, B, r, jx, jy, cam, st.pt_order, st.pt_starts, m, g
-        )
-        self.WeT = WeT if n else np.zeros((k, 3, 0))
+        self.V, self.gp, self.Wg, self.Ugg, gcg = kernels.point_sums(B, r, jx, jy, cam, st.pt_order, st.pt_starts, m, g)
         if n:
-            self.Uee, self.Ueg, gce = kernels.image_sums(A, r, jx, jy, cam, st.img_order, st.img_starts, n, g)
+            args = (A, B, r, jx, jy, cam, st.img_order, st.img_starts, n, g)
+            self.Uee, self.Ueg, gce, self.WeT = kernels.image_sums(*args)
         else:
             self.Uee, self.Ueg, gce = np.zeros((0, 6, 6)), np.zeros((0, 6, g)), np.zeros((0, 6))
+            self.WeT = np.zeros((k, 3, 0))
         self.gc = np.concatenate([gce.ravel(), gcg])
 
     def jc_dot(self, dc: np.ndarray) -> np.ndarray:
