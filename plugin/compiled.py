@@ -26,11 +26,15 @@ def jit(fn):
 
 
 def workers() -> int:
-    """Threads for the kernels: the cores this process may use, at most two (the machine measured)."""
+    """Threads for the kernels: the cores this process may use, at most two (the machine measured), and
+    at most ``OMP_NUM_THREADS`` when that is set (Dask's worker processes set it to 1: one core each)."""
     try:
         n = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         n = os.cpu_count() or 1
+    omp = os.environ.get("OMP_NUM_THREADS", "")
+    if omp.isdigit() and int(omp) > 0:
+        n = min(n, int(omp))
     return max(1, min(2, n))
 
 

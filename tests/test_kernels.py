@@ -122,6 +122,13 @@ def test_threads_give_the_single_thread_result(monkeypatch):
     _close(rhs2, rhs1, 1e-14)
 
 
+def test_threads_follow_omp_num_threads(monkeypatch):
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert compiled.workers() == 1
+    monkeypatch.setenv("OMP_NUM_THREADS", "")
+    assert 1 <= compiled.workers() <= 2
+
+
 def test_balanced_ranges_cover_every_segment_once():
     starts = np.concatenate([[0], np.cumsum(np.random.default_rng(2).integers(0, 9, 101))])
     for parts in (1, 2, 3, 7):
