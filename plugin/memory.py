@@ -7,7 +7,10 @@ simulated blocks: 36-200 images, 10 000-234 000 image points, 0, 12 and 44 APs
 (measured 21-774 MB):
 
     fit  = E + A · n_obs + F · n_obs · n_ap          (E 8.8 MB, A 1240 B, F 86 B)
-    peak ≈ MARGIN · fit                              (MARGIN 1.2)
+    peak ≈ MARGIN · fit + E_COMPILED                 (MARGIN 1.2, E_COMPILED 110 MB)
+
+E_COMPILED is what numba and the compiled loops add once per process (measured
+106 MB), loaded lazily with the first normal equations since the calibration.
 
 The measured peaks lay within −8 % / +8 % of the fit, so the estimate (fit ×
 1.2) was above every measured peak. Points and images were in a fixed ratio
@@ -30,6 +33,9 @@ __all__ = ["estimate_peak_bytes", "available_bytes", "parse_size", "memory_limit
 A_OBS = 1240.0  # bytes per image observation (Jacobian rows, residuals, redundancy numbers, w-tests)
 F_OBS_AP = 86.0  # bytes per observation and AP (AP columns of the Jacobian, effects of the APs)
 E_FIXED = 8.8e6  # bytes: work arrays independent of the size
+# numba and LLVM with orthoap's compiled loops, loaded with the first normal equations (measured: +106 MB);
+# added after the calibration above, which predates them
+E_COMPILED = 110e6
 MARGIN = 1.2  # the estimate is the fit times this (measured peaks lay within ±8 % of the fit)
 
 ENV = "ORTHOAP_MEMORY_LIMIT"
@@ -41,7 +47,7 @@ def estimate_peak_bytes(n_obs: int, n_points: int, n_images: int, n_ap: int) -> 
     ``n_points`` and ``n_images`` are accepted for the call's sake; in the calibration their cost was
     proportional to ``n_obs`` and is counted there.
     """
-    return MARGIN * (E_FIXED + A_OBS * n_obs + F_OBS_AP * n_obs * n_ap)
+    return MARGIN * (E_FIXED + A_OBS * n_obs + F_OBS_AP * n_obs * n_ap) + E_COMPILED
 
 
 def available_bytes() -> int | None:

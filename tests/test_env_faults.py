@@ -145,7 +145,8 @@ def test_memory_estimate_and_sizes():
     with pytest.raises(OptionsError):
         parse_size("-1G")
     small, big = estimate_peak_bytes(10_000, 3_500, 36, 12), estimate_peak_bytes(176_000, 59_000, 200, 44)
-    assert 30e6 < small < 60e6 and 0.8e9 < big < 1.3e9  # measured 34 MB and 812 MB (memory.py)
+    # measured 34 MB and 812 MB before the compiled loops (memory.py), which add 106 MB once
+    assert 30e6 + 106e6 < small < 60e6 + 120e6 and 0.8e9 + 106e6 < big < 1.3e9 + 120e6
     assert check_fits(10_000, 3_500, 36, 12, "1G") == small
     with pytest.raises(EnvironmentFault, match="needs about"):
         check_fits(176_000, 59_000, 200, 44, "500M")
