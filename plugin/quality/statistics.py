@@ -294,8 +294,8 @@ def _jacobian_t_z(ne, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) -> tupl
 
 
 def _w_times(ne, vp: np.ndarray) -> np.ndarray:
-    """W vp (n, c) for vp (3m, c): from the blocks where the normal equations have them (W_e as the solver's
-    own sparse matrix, W_g dense), not from the sparse W, which nothing else of an analysis builds."""
+    """W vp (n, c) for vp (3m, c): from the blocks where the normal equations have them (W_e by the solver's
+    compiled per-image sums, W_g dense), not from the sparse W, which nothing else of an analysis builds."""
     bs = getattr(ne, "blocks", None)
     if bs is None:
         return ne.W @ vp
@@ -303,7 +303,7 @@ def _w_times(ne, vp: np.ndarray) -> np.ndarray:
     n, g = (st.n_img if st.eo else 0), st.n_glob
     out = np.empty((6 * n + g, vp.shape[1]))
     if n:
-        out[: 6 * n] = bs.we_sparse() @ vp
+        out[: 6 * n] = bs.we_times(vp)
     if g:
         out[6 * n :] = bs.Wg.reshape(-1, g).T @ vp
     return out

@@ -16,16 +16,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..compiled import balanced_ranges, each_range, even_ranges, jit, workers
+from ..compiled import balanced_ranges, each_range, jit, workers
 
 __all__ = [
     "camera_table",
     "image_sums",
     "point_sums",
-    "observation_yt",
-    "pair_block_sums",
-    "image_w_products",
-    "point_back",
+    "pair_sums",
+    "image_we_products",
+    "point_we_products",
 ]
 
 
@@ -96,33 +95,31 @@ def _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg, Ugg, gcg):
 
 
 @jit
-def _observation_yt(Vinv, WeT, op, o0, o1, YT):
-    for o in range(o0, o1):
-        p = op[o]
-        for s in range(3):
-            v0, v1, v2 = Vinv[p, s, 0], Vinv[p, s, 1], Vinv[p, s, 2]
-            for u in range(6):
-                YT[o, s, u] = v0 * WeT[o, 0, u] + v1 * WeT[o, 1, u] + v2 * WeT[o, 2, u]
+def _point_pair_sums(Vinv, WeT, order, starts, bl, first, nb, tmax, p0, p1, blocks):
+    Y = np.empty((tmax, 3, 6))
+    for p in range(p0, p1):
+        s0, t = starts[p], starts[p + 1] - starts[p]
+        for r in range(t):
+            o = order[s0 + r]
+            for s in range(3):
+                v0, v1, v2 = Vinv[p, s, 0], Vinv[p, s, 1], Vinv[p, s, 2]
+                for u in range(6):
+                    Y[r, s, u] = v0 * WeT[o, 0, u] + v1 * WeT[o, 1, u] + v2 * WeT[o, 2, u]
+        f = first[p]
+        for r in range(t):
+            for c in range(t):
+                q = bl[f + r * t + c]
+                if q >= nb:  # the transposed block: its pair is listed the other way round
+                    continue
+                ob = order[s0 + c]
+                for u in range(6):
+                    y0, y1, y2 = Y[r, 0, u], Y[r, 1, u], Y[r, 2, u]
+                    for v in range(6):
+                        blocks[q, u, v] += y0 * WeT[ob, 0, v] + y1 * WeT[ob, 1, v] + y2 * WeT[ob, 2, v]
 
 
 @jit
-def _pair_block_sums(YT, WeT, pa, pb, starts, q0, q1, blocks):
-    acc = np.empty((6, 6))
-    for q in range(q0, q1):
-        acc[:] = 0.0
-        for e in range(starts[q], starts[q + 1]):
-            a, b = pa[e], pb[e]
-            for u in range(6):
-                y0, y1, y2 = YT[a, 0, u], YT[a, 1, u], YT[a, 2, u]
-                for v in range(6):
-                    acc[u, v] += y0 * WeT[b, 0, v] + y1 * WeT[b, 1, v] + y2 * WeT[b, 2, v]
-        for u in range(6):
-            for v in range(6):
-                blocks[q, u, v] -= acc[u, v]
-
-
-@jit
-def _image_w_products(WeT, op, order, starts, i0, i1, u, Z, out_u, out_z):
+def _image_we_products(WeT, op, order, starts, i0, i1, Z, out):
     c = Z.shape[2]
     for i in range(i0, i1):
         for e in range(starts[i], starts[i + 1]):
@@ -130,22 +127,23 @@ def _image_w_products(WeT, op, order, starts, i0, i1, u, Z, out_u, out_z):
             p = op[o]
             for a in range(6):
                 w0, w1, w2 = WeT[o, 0, a], WeT[o, 1, a], WeT[o, 2, a]
-                out_u[i, a] += w0 * u[p, 0] + w1 * u[p, 1] + w2 * u[p, 2]
                 for j in range(c):
-                    out_z[i, a, j] += w0 * Z[p, 0, j] + w1 * Z[p, 1, j] + w2 * Z[p, 2, j]
+                    out[i, a, j] += w0 * Z[p, 0, j] + w1 * Z[p, 1, j] + w2 * Z[p, 2, j]
 
 
 @jit
-def _point_back(WeT, dce, oi, order, starts, p0, p1, t):
+def _point_we_products(WeT, oi, order, starts, p0, p1, Y, out):
+    c = Y.shape[2]
     for p in range(p0, p1):
         for e in range(starts[p], starts[p + 1]):
             o = order[e]
             i = oi[o]
             for a in range(3):
-                s = 0.0
-                for b in range(6):
-                    s += WeT[o, a, b] * dce[i, b]
-                t[p, a] -= s
+                for j in range(c):
+                    s = 0.0
+                    for b in range(6):
+                        s += WeT[o, a, b] * Y[i, b, j]
+                    out[p, a, j] += s
 
 
 def camera_table(cams, k: int, g: int):
@@ -209,35 +207,42 @@ def point_sums(B, r, jx, jy, cam, order, starts, m: int, g: int):
     return V, gp, Wg, Ugg, sum(p[1] for p in parts)
 
 
-def observation_yt(Vinv: np.ndarray, WeT: np.ndarray, obs_point: np.ndarray) -> np.ndarray:
-    """V⁻¹ W_eᵀ per observation (k, 3, 6)."""
-    YT = np.empty_like(WeT)
-    each_range(lambda o0, o1: _observation_yt(Vinv, WeT, obs_point, o0, o1, YT), even_ranges(len(WeT), workers()))
-    return YT
+def pair_sums(Vinv, WeT, pt_order, pt_starts, track_pairs, n_blocks: int) -> np.ndarray:
+    """Σ over the point-sharing observation pairs (a, b) of each image-pair block of W_e,a V⁻¹ W_e,bᵀ (nb, 6, 6).
+
+    Point by point: V⁻¹ W_eᵀ of a point's observations once, then every pair of its track;
+    ``track_pairs`` = (block of each ordered pair, first pair of each point), ``BlockSchur._track_pairs``.
+    Each thread sums into its own blocks.
+    """
+    bl, first = track_pairs
+    tmax = int(np.max(np.diff(pt_starts), initial=1))
+
+    def one(p0: int, p1: int) -> np.ndarray:
+        out = np.zeros((n_blocks, 6, 6))
+        _point_pair_sums(Vinv, WeT, pt_order, pt_starts, bl, first, n_blocks, tmax, p0, p1, out)
+        return out
+
+    parts = each_range(one, balanced_ranges(first, workers()))
+    return parts[0] if len(parts) == 1 else sum(parts)
 
 
-def pair_block_sums(YT, WeT, pair_a, pair_b, pair_block_starts, blocks: np.ndarray) -> None:
-    """blocks[q] −= Σ over the pairs (a, b) of block q of YT_aᵀ W_eᵀ_b (in place)."""
+def image_we_products(WeT, obs_point, img_order, img_starts, Z: np.ndarray) -> np.ndarray:
+    """W_e Z (n, 6, c) for Z (m, 3, c): per image, the sum over its observations of W_e,o Z[point of o]."""
+    out = np.zeros((len(img_starts) - 1, 6, Z.shape[2]))
+    Z = np.ascontiguousarray(Z)
     each_range(
-        lambda q0, q1: _pair_block_sums(YT, WeT, pair_a, pair_b, pair_block_starts, q0, q1, blocks),
-        balanced_ranges(pair_block_starts, workers()),
-    )
-
-
-def image_w_products(WeT, obs_point, img_order, img_starts, u: np.ndarray, Z: np.ndarray):
-    """W_e u (n, 6) and W_e Z (n, 6, c) for u (m, 3) and Z (m, 3, c): sums over each image's observations."""
-    n = len(img_starts) - 1
-    out_u, out_z = np.zeros((n, 6)), np.zeros((n, 6, Z.shape[2]))
-    each_range(
-        lambda i0, i1: _image_w_products(WeT, obs_point, img_order, img_starts, i0, i1, u, Z, out_u, out_z),
+        lambda i0, i1: _image_we_products(WeT, obs_point, img_order, img_starts, i0, i1, Z, out),
         balanced_ranges(img_starts, workers()),
     )
-    return out_u, out_z
+    return out
 
 
-def point_back(WeT, dce, obs_image, pt_order, pt_starts, t: np.ndarray) -> None:
-    """t[p] −= Σ over p's observations o of W_eᵀ_o δc_e(image of o) (in place)."""
+def point_we_products(WeT, obs_image, pt_order, pt_starts, Y: np.ndarray) -> np.ndarray:
+    """W_eᵀ Y (m, 3, c) for Y (n, 6, c): per point, the sum over its observations of W_e,oᵀ Y[image of o]."""
+    out = np.zeros((len(pt_starts) - 1, 3, Y.shape[2]))
+    Y = np.ascontiguousarray(Y)
     each_range(
-        lambda p0, p1: _point_back(WeT, dce, obs_image, pt_order, pt_starts, p0, p1, t),
+        lambda p0, p1: _point_we_products(WeT, obs_image, pt_order, pt_starts, p0, p1, Y, out),
         balanced_ranges(pt_starts, workers()),
     )
+    return out

@@ -765,9 +765,7 @@ class BlockSchur:
             if lam > 0:
                 d = np.arange(6)
                 blocks[st.diag_block[:, None], d, d] += lam * self.Uee[:, d, d]
-            YT = kernels.observation_yt(Vinv, self.WeT, st.obs_point)
-            kernels.pair_block_sums(YT, self.WeT, st.pair_a, st.pair_b, st.pair_block_starts, blocks)
-            del YT  # before the V⁻¹ W_g pieces: the peak memory is the larger of the two, not their sum
+            blocks -= kernels.pair_sums(Vinv, self.WeT, st.pt_order, st.pt_starts, self._track_pairs(), len(blocks))
         if lam > 0 and g:
             Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
         if g:
@@ -780,10 +778,12 @@ class BlockSchur:
             if g:
                 Sgg[:, cs] -= tdot(self.Wg.reshape(-1, g), zc.reshape(3 * m, -1))
             if n:
-                wu, wz = kernels.image_w_products(self.WeT, st.obs_point, st.img_order, st.img_starts, u[:, :, 0], zc)
-                seg[:, :, cs] -= wz
+                Z = np.concatenate([u, zc], axis=2) if c0 == 0 else zc  # V⁻¹ gp rides along with the first piece
+                wz = kernels.image_we_products(self.WeT, st.obs_point, st.img_order, st.img_starts, Z)
                 if c0 == 0:
-                    rhs_e -= wu
+                    rhs_e -= wz[:, :, 0]
+                    wz = wz[:, :, 1:]
+                seg[:, :, cs] -= wz
         src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
         return S, np.concatenate([rhs_e.ravel(), rhs_g])
@@ -798,7 +798,7 @@ class BlockSchur:
             oi = st.obs_image
             from . import kernels
 
-            kernels.point_back(self.WeT, np.ascontiguousarray(dce[:, :, 0]), oi, st.pt_order, st.pt_starts, t)
+            t -= kernels.point_we_products(self.WeT, oi, st.pt_order, st.pt_starts, dce)[:, :, 0]
         if g:
             t -= sdot(self.Wg.reshape(-1, g), dc[6 * n :]).reshape(-1, 3)
         return np.matmul(Vinv, t[:, :, None])[:, :, 0]
@@ -981,10 +981,21 @@ class BlockSchur:
         n, g, k = (st.n_img if st.eo else 0), st.n_glob, len(q)
         out = np.zeros((3 * st.n_pt, k))
         if n:
-            out += self.we_sparse().T @ np.ascontiguousarray(q[:, : 6 * n].T)
+            from . import kernels
+
+            y = q[:, : 6 * n].T.reshape(n, 6, k)
+            out += kernels.point_we_products(self.WeT, st.obs_image, st.pt_order, st.pt_starts, y).reshape(-1, k)
         if g:
             out += self.Wg.reshape(-1, g) @ np.ascontiguousarray(q[:, 6 * n :].T)
         return out.reshape(-1, 3, k)
+
+    def we_times(self, x: np.ndarray) -> np.ndarray:
+        """W_e x (6n, c) for x (3m, c) (the compiled per-image sums; no sparse W_e)."""
+        from . import kernels
+
+        st = self.st
+        z = x.reshape(st.n_pt, 3, -1)
+        return kernels.image_we_products(self.WeT, st.obs_point, st.img_order, st.img_starts, z).reshape(-1, z.shape[2])
 
     def point_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray:
         """Q_pp = V⁻¹ + V⁻¹ W_pᵀ Qcc W_p V⁻¹ per point (m, 3, 3), from the Qcc blocks the point touches.
