@@ -62,7 +62,7 @@ def _image_sums(A, B, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce, WeT)
 
 
 @jit
-def _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg, Ugg, gcg):
+def _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg):
     ocb, orow, cxt, wx, cyt, wy = cam
     for p in range(p0, p1):
         for e in range(starts[p], starts[p + 1]):
@@ -86,9 +86,6 @@ def _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg, Ugg, gcg):
                     col = cols[c]
                     for a in range(3):
                         Wg[p, a, col] += B[o, row, a] * jc
-                    gcg[col] -= jc * rr
-                    for d in range(c, w):
-                        Ugg[col, cols[d]] += jc * J[j, d]
         for a in range(3):
             for b in range(a):
                 V[p, a, b] = V[p, b, a]
@@ -193,18 +190,14 @@ def image_sums(A, B, r, jx, jy, cam, order, starts, n: int, g: int):
 
 
 def point_sums(B, r, jx, jy, cam, order, starts, m: int, g: int):
-    """V (m, 3, 3), −J_pᵀr (m, 3), W_g (m, 3, g) per point, U_gg (g, g) and −J_gᵀr (g,)."""
+    """V (m, 3, 3), −J_pᵀr (m, 3) and W_g (m, 3, g) per point."""
     V, gp, Wg = np.zeros((m, 3, 3)), np.zeros((m, 3)), np.zeros((m, 3, g))
 
-    def one(p0: int, p1: int):
-        Ugg, gcg = np.zeros((g, g)), np.zeros(g)
-        _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg, Ugg, gcg)
-        return Ugg, gcg
+    def one(p0: int, p1: int) -> None:
+        _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg)
 
-    parts = each_range(one, balanced_ranges(starts, workers()))
-    Ugg = sum(p[0] for p in parts)
-    Ugg = np.triu(Ugg) + np.triu(Ugg, 1).T
-    return V, gp, Wg, Ugg, sum(p[1] for p in parts)
+    each_range(one, balanced_ranges(starts, workers()))
+    return V, gp, Wg
 
 
 def pair_sums(Vinv, WeT, pt_order, pt_starts, track_pairs, n_blocks: int) -> np.ndarray:

@@ -630,7 +630,13 @@ class BlockSchur:
         n, m, g, k = (st.n_img if st.eo else 0), st.n_pt, st.n_glob, len(B)
         jx, jy, cam = kernels.camera_table(cams, k, g)
         r = np.ascontiguousarray(r)
-        self.V, self.gp, self.Wg, self.Ugg, gcg = kernels.point_sums(B, r, jx, jy, cam, st.pt_order, st.pt_starts, m, g)
+        self.V, self.gp, self.Wg = kernels.point_sums(B, r, jx, jy, cam, st.pt_order, st.pt_starts, m, g)
+        # U_gg and −J_gᵀr: dense products of each camera block's rows (BLAS; g² per row in a loop is not)
+        self.Ugg, gcg = np.zeros((g, g)), np.zeros(g)
+        for cb in cams:
+            for J, cols, row in ((cb.jx, cb.col + cb.cx, 0), (cb.jy, cb.col + cb.cy, 1)):
+                self.Ugg[np.ix_(cols, cols)] += tdot(J, J)
+                gcg[cols] -= tdot(J, r[cb.obs, row])
         if n:
             args = (A, B, r, jx, jy, cam, st.img_order, st.img_starts, n, g)
             self.Uee, self.Ueg, gce, self.WeT = kernels.image_sums(*args)
