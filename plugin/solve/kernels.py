@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..compiled import balanced_ranges, each_range, jit, workers
+from ..compiled import balanced_ranges, each_range, even_ranges, jit, workers
 
 __all__ = [
     "camera_table",
@@ -29,22 +29,21 @@ __all__ = [
 
 
 @jit
-def _image_sums(A, B, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce, WeT):
+def _segment_sums(D, r, jx, jy, cam, order, starts, s0, s1, N, gd, Wd):
+    """For the segments s0..s1 (images with D = A, or points with D = B): N += DᵀD, gd −= Dᵀr, Wd += DᵀJ_g."""
     ocb, orow, cxt, wx, cyt, wy = cam
-    for i in range(i0, i1):
-        for e in range(starts[i], starts[i + 1]):
+    d = D.shape[2]
+    for s in range(s0, s1):
+        for e in range(starts[s], starts[s + 1]):
             o = order[e]
             q, j = ocb[o], orow[o]
-            for a in range(3):
-                for b in range(6):
-                    WeT[o, a, b] = B[o, 0, a] * A[o, 0, b] + B[o, 1, a] * A[o, 1, b]
             for row in range(2):
                 rr = r[o, row]
-                for a in range(6):
-                    Aa = A[o, row, a]
-                    for b in range(a, 6):
-                        Uee[i, a, b] += Aa * A[o, row, b]
-                    gce[i, a] -= Aa * rr
+                for a in range(d):
+                    Da = D[o, row, a]
+                    for b in range(a, d):
+                        N[s, a, b] += Da * D[o, row, b]
+                    gd[s, a] -= Da * rr
                 if q < 0:
                     continue
                 if row == 0:
@@ -54,41 +53,19 @@ def _image_sums(A, B, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce, WeT)
                 for c in range(w):
                     jc = J[j, c]
                     col = cols[c]
-                    for a in range(6):
-                        Ueg[i, a, col] += A[o, row, a] * jc
-        for a in range(6):
+                    for a in range(d):
+                        Wd[s, a, col] += D[o, row, a] * jc
+        for a in range(d):
             for b in range(a):
-                Uee[i, a, b] = Uee[i, b, a]
+                N[s, a, b] = N[s, b, a]
 
 
 @jit
-def _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg):
-    ocb, orow, cxt, wx, cyt, wy = cam
-    for p in range(p0, p1):
-        for e in range(starts[p], starts[p + 1]):
-            o = order[e]
-            q, j = ocb[o], orow[o]
-            for row in range(2):
-                rr = r[o, row]
-                for a in range(3):
-                    Ba = B[o, row, a]
-                    for b in range(a, 3):
-                        V[p, a, b] += Ba * B[o, row, b]
-                    gp[p, a] -= Ba * rr
-                if q < 0:
-                    continue
-                if row == 0:
-                    w, J, cols = wx[q], jx, cxt[q]
-                else:
-                    w, J, cols = wy[q], jy, cyt[q]
-                for c in range(w):
-                    jc = J[j, c]
-                    col = cols[c]
-                    for a in range(3):
-                        Wg[p, a, col] += B[o, row, a] * jc
+def _observation_wet(A, B, o0, o1, WeT):
+    for o in range(o0, o1):
         for a in range(3):
-            for b in range(a):
-                V[p, a, b] = V[p, b, a]
+            for b in range(6):
+                WeT[o, a, b] = B[o, 0, a] * A[o, 0, b] + B[o, 1, a] * A[o, 1, b]
 
 
 @jit
@@ -175,28 +152,23 @@ def camera_table(cams, k: int, g: int):
 
 
 def image_sums(A, B, r, jx, jy, cam, order, starts, n: int, g: int):
-    """U_ee (n, 6, 6), U_eg (n, 6, g) and −J_eᵀr (n, 6) per image, W_eᵀ = BᵀA (k, 3, 6) per observation.
-
-    Per image, because the observations of an image are contiguous in a COLMAP import (image-major):
-    this pass reads the per-observation rows in order.
-    """
+    """U_ee (n, 6, 6), U_eg (n, 6, g) and −J_eᵀr (n, 6) per image, W_eᵀ = BᵀA (k, 3, 6) per observation."""
     Uee, Ueg, gce, WeT = np.zeros((n, 6, 6)), np.zeros((n, 6, g)), np.zeros((n, 6)), np.empty((len(B), 3, 6))
-
-    def one(i0: int, i1: int) -> None:
-        _image_sums(A, B, r, jx, jy, cam, order, starts, i0, i1, Uee, Ueg, gce, WeT)
-
-    each_range(one, balanced_ranges(starts, workers()))
+    each_range(
+        lambda i0, i1: _segment_sums(A, r, jx, jy, cam, order, starts, i0, i1, Uee, gce, Ueg),
+        balanced_ranges(starts, workers()),
+    )
+    each_range(lambda o0, o1: _observation_wet(A, B, o0, o1, WeT), even_ranges(len(B), workers()))
     return Uee, Ueg, gce, WeT
 
 
 def point_sums(B, r, jx, jy, cam, order, starts, m: int, g: int):
     """V (m, 3, 3), −J_pᵀr (m, 3) and W_g (m, 3, g) per point."""
     V, gp, Wg = np.zeros((m, 3, 3)), np.zeros((m, 3)), np.zeros((m, 3, g))
-
-    def one(p0: int, p1: int) -> None:
-        _point_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg)
-
-    each_range(one, balanced_ranges(starts, workers()))
+    each_range(
+        lambda p0, p1: _segment_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg),
+        balanced_ranges(starts, workers()),
+    )
     return V, gp, Wg
 
 
