@@ -220,10 +220,10 @@ def test_ts_ratios_equal_the_sparse_form(adjusted_blocks, which):
     for k in (1, 3, 5):
         cell = _sub_areas(res, k)
         new, old = _mean_variance_ratios(res, cell, k * k, r), _ratios_with_sparse_products(res, cell, k * k, r)
-        # the same sums, but W vp from W_e and W_g (not the sparse W) rounds in another order, and on
-        # small blocks numpy gave the old y - W vp another memory layout (it reuses a temporary only
-        # from 256 KiB on): the ratios, q = zᵀz − yᵀQy − pᵀV⁻¹p with cancellation, agree to 1e-13
-        np.testing.assert_allclose(new, old, rtol=1e-11, atol=0)
+        # the same sums, but W vp from W_e (the compiled per-image sums) and W_g, not the sparse W, rounds
+        # in another order: the ratios, q = zᵀz − yᵀQy − pᵀV⁻¹p with cancellation, agree to about 1e-11
+        # (1.2e-11 measured on the two-camera block)
+        np.testing.assert_allclose(new, old, rtol=1e-10, atol=0)
 
 
 # ---------------------------------------------------------------- doming: one design for every AP's fit
