@@ -8,8 +8,9 @@ Per observation (image j, point i, camera of image j):
 
 Unknown increments: δC (3), δθ (3, right-multiplied rotation vector:
 R ← R · exp([δθ]×), so ∂p/∂δθ = [p]×), δX (3), δc, δx0, δy0, δb (APs).
-All arrays are vectorised over observations; the only loop is over cameras
-(each has its own AP set). ``weighted_jacobian`` lays the weighted camera-side
+``predict`` and ``weighted_jacobian`` are vectorised over observations (the only
+loop is over cameras, each has its own AP set); ``jacobian_blocks`` and the cost
+of a trial step use the compiled loop of ``collinearity_loops``. ``weighted_jacobian`` lays the weighted camera-side
 Jacobian out as a CSR matrix whose data array also serves as the per-observation
 blocks of the normal equations (no second copy).
 """
@@ -289,7 +290,7 @@ def _uniform_columns(block: Block, io_offset, ap_offset, ne: int):
 
 
 def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndarray, n_cols: int, cache: dict):
-    """Weighted residuals and Jacobian blocks of the block-structured normal equations (vectorised, no CSR).
+    """Weighted residuals and Jacobian blocks of the block-structured normal equations (one compiled pass, no CSR).
 
     Returns (r, Jc, A, cams, B) as ``weighted_jacobian`` plus r (k, 2) and B (k, 2, 3); Jc is a
     function that builds the CSR matrix on first use (the iterations need only the blocks; the

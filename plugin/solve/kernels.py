@@ -146,8 +146,6 @@ def camera_table(cams, k: int, g: int):
         for q, c in enumerate(cams):
             ocb[c.obs], orow[c.obs] = q, first[q] + np.arange(len(c.obs))
             jx[first[q] : first[q + 1], : wx[q]], jy[first[q] : first[q + 1], : wy[q]] = c.jx, c.jy
-    if not nq:
-        wx, wy = np.zeros(1, np.int64), np.zeros(1, np.int64)
     return np.ascontiguousarray(jx), np.ascontiguousarray(jy), (ocb, orow, cxt, wx, cyt, wy)
 
 

@@ -16,9 +16,9 @@ The second half of the module is the block-structured Schur complement of
 bundle adjustment (``SchurStructure``, ``BlockSchur``): the normal equations
 of image observations kept as per-observation 2 × 6 (exterior orientation),
 2 × 3 (point) and 2 × g (camera-wide unknowns: interior orientation and APs)
-blocks, with the points eliminated in 3 × 3 blocks. Everything is vectorised
-over observations, points and images; Python loops run over chunks (memory)
-and over cameras (each camera has its own AP set), never over observations.
+blocks, with the points eliminated in 3 × 3 blocks. The sums over observations,
+points and track pairs are the compiled loops of ``kernels``; Python loops run
+over cameras (each camera has its own AP set), never over observations.
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ __all__ = [
 
 DENSE_MAX = 2500
 DENSE_INVERSE_MAX = 8000  # dense LAPACK inverse up to here (tested to 12 000; crashed at 16 500, see spd_inverse)
-_CHUNK = 1 << 15  # rows per chunk of the per-observation / per-pair products (bounds the temporaries)
+_CHUNK = 1 << 15  # rows per chunk of ``segment_sum`` (bounds the temporaries)
 _BLAS_SERIAL = 1 << 18  # m·n·k of one BLAS call kept below OpenBLAS's threading threshold (see ``tdot``)
 
 
