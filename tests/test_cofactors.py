@@ -11,7 +11,7 @@ from orthoap.solve.cofactors import PatternError, SelectedCofactors, cofactor_ma
 from orthoap.solve.linalg import inv3
 from orthoap.solve.normal_equations import BlockNormalEquations
 
-BACKENDS = ["sparse"] + (["cholmod"] if linalg.HAVE_CHOLMOD else [])
+BACKENDS = ["supernodal"] + (["cholmod"] if linalg.HAVE_CHOLMOD else [])
 
 
 def _spd(n_img: int, g: int, seed: int) -> sp.csr_matrix:
@@ -38,7 +38,7 @@ def test_selected_inverse_equals_dense_on_the_pattern(monkeypatch, backend, g):
     full = S.toarray()
     full = full + np.triu(full, 1).T
     ref = np.linalg.inv(full)
-    if backend == "sparse":
+    if backend == "supernodal":
         monkeypatch.setattr(linalg, "HAVE_CHOLMOD", False)
     q = cofactor_matrix(S, upper=True, method="sparse", form="selected")
     assert isinstance(q, SelectedCofactors)

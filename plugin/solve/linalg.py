@@ -3,10 +3,11 @@
 The reduced system is symmetric positive definite once the datum is fixed.
 ``dense`` uses LAPACK Cholesky; ``sparse`` uses CHOLMOD's supernodal Cholesky
 (the optional ``cholmod`` extra: cvxopt or scikit-sparse, ``orthoap.solve.cholmod``) when it is installed, otherwise
-SuperLU in symmetric mode on a minimum-degree ordering. ``auto`` picks CHOLMOD
+orthoap's own compiled supernodal Cholesky (``orthoap.solve.supernodal``). ``auto`` picks CHOLMOD
 when it is there (it was faster than dense LAPACK at every size measured on
 the 2-core machine, see benchmarks/README.md), else dense up to ``DENSE_MAX``
-unknowns and SuperLU above.
+unknowns and the supernodal Cholesky above. SuperLU (symmetric mode, minimum-degree
+ordering) names the dependent unknowns of a rank-deficient matrix.
 
 A sparse matrix handed to ``factor`` or ``rank_check`` with ``upper=True``
 holds the upper triangle (row ≤ column); entries below the diagonal are
@@ -114,6 +115,11 @@ def _full(a, upper: bool):
     return t + np.triu(t, 1).T
 
 
+def _upper_csr(a) -> sp.csr_matrix:
+    """``a`` as CSR whose entries with row ≤ column hold the matrix (those below are ignored)."""
+    return sp.csr_matrix(a) if sp.issparse(a) else sp.csr_matrix(np.triu(np.asarray(a, dtype=float)))
+
+
 def _dense_upper(a) -> np.ndarray:
     return a.toarray() if sp.issparse(a) else np.array(a, dtype=float)
 
@@ -121,13 +127,23 @@ def _dense_upper(a) -> np.ndarray:
 class Factor:
     """A factorised SPD matrix: ``solve(b)`` and ``inverse()``.
 
-    ``symbolic``: a CHOLMOD analysis of a matrix with the same pattern (re-used).
+    method: "dense" (LAPACK), "cholmod", "supernodal" (``orthoap.solve.supernodal``) or "superlu".
+    ``symbolic``: a CHOLMOD or supernodal analysis of a matrix with the same pattern (re-used).
     """
 
     def __init__(self, a, method: str, upper: bool = False, symbolic=None):
         self.n = a.shape[0]
         self.method = method
-        if method == "dense":
+        if method == "supernodal":
+            from . import supernodal
+
+            csr = _upper_csr(a)
+            self._sym = symbolic if symbolic is not None else supernodal.analyse(csr)
+            try:
+                self._v, self._min_pivot = supernodal.factor_values(self._sym, csr)
+            except supernodal.NotPositiveDefinite as exc:
+                raise RankDeficientError(f"reduced normal matrix is not positive definite ({exc})") from exc
+        elif method == "dense":
             try:
                 self._cho = sla.cho_factor(_dense_upper(a), lower=False, overwrite_a=True, check_finite=False)
             except np.linalg.LinAlgError as exc:
@@ -153,6 +169,10 @@ class Factor:
             return sla.cho_solve(self._cho, b, check_finite=False)
         if self.method == "cholmod":
             return self._f.solve_A(b)
+        if self.method == "supernodal":
+            from . import supernodal
+
+            return supernodal.solve_values(self._sym, self._v, b)
         return self._lu.solve(b)
 
     def min_pivot(self) -> float:
@@ -161,6 +181,8 @@ class Factor:
             return float(np.min(np.diag(self._cho[0]) ** 2))
         if self.method == "cholmod":
             return float(np.min(self._f.D()))
+        if self.method == "supernodal":
+            return self._min_pivot
         return float(np.min(np.abs(self._lu.U.diagonal())))
 
     def cholesky_csc(self) -> tuple[sp.csc_matrix, np.ndarray] | None:
@@ -172,7 +194,11 @@ class Factor:
         if self.method == "cholmod":
             L = self._f.L().copy()
             perm = self._f.P()
-        elif self.method == "sparse":
+        elif self.method == "supernodal":
+            from . import supernodal
+
+            return supernodal.lower_csc(self._sym, self._v), self._sym.perm
+        elif self.method == "superlu":
             lu = self._lu
             if not np.array_equal(lu.perm_r, lu.perm_c):
                 return None
@@ -252,9 +278,9 @@ def choose(n: int, method: str) -> str:
     if method == "auto":
         if HAVE_CHOLMOD:
             return "cholmod"
-        return "dense" if n <= DENSE_MAX else "sparse"
-    if method == "sparse" and HAVE_CHOLMOD:
-        return "cholmod"
+        return "dense" if n <= DENSE_MAX else "supernodal"
+    if method == "sparse":
+        return "cholmod" if HAVE_CHOLMOD else "supernodal"
     return method
 
 
@@ -264,9 +290,18 @@ def _lower_csc(a) -> sp.csc_matrix:
 
 
 def _symbolic(a, kind: str, cache):
-    """The CHOLMOD analysis of ``a``'s pattern, kept on ``cache`` (any object with a ``symbolic`` attribute)."""
-    if kind != "cholmod" or cache is None:
+    """The CHOLMOD or supernodal analysis of ``a``'s pattern, kept on ``cache`` (any object with a
+    ``symbolic`` attribute; a supernodal one is re-used only for the very same pattern)."""
+    if kind not in ("cholmod", "supernodal") or cache is None:
         return None
+    if kind == "supernodal":
+        from . import supernodal
+
+        csr = _upper_csr(a)
+        sym = getattr(cache, "symbolic", None)
+        if not isinstance(sym, supernodal.Symbolic) or not sym.matches(csr):
+            cache.symbolic, cache.symbolic_n = supernodal.analyse(csr), a.shape[0]
+        return cache.symbolic
     if getattr(cache, "symbolic", None) is None or cache.symbolic_n != a.shape[0]:
         cache.symbolic = _cholmod_analyze(_lower_csc(a))
         cache.symbolic_n = a.shape[0]
@@ -312,9 +347,9 @@ def rank_check(a, names: list[str], tol: float, method: str = "auto", upper: boo
     """Raise RankDeficientError naming unknowns the (undamped) matrix cannot determine.
 
     The matrix is scaled to unit diagonal first; a pivot below ``tol`` in a
-    pivoted Cholesky (dense), a supernodal Cholesky (CHOLMOD; a failed one is
-    repeated as a symmetric LU to name the unknowns) or a symmetric LU (sparse)
-    marks a dependent unknown. Returns ``(factor of the scaled matrix, scale)``
+    pivoted Cholesky (dense), a supernodal Cholesky (CHOLMOD or orthoap's; a failed one
+    or one with a pivot below ``tol`` is repeated as a symmetric LU to name the unknowns)
+    or a symmetric LU ("superlu") marks a dependent unknown. Returns ``(factor of the scaled matrix, scale)``
     (``a⁻¹ = diag(s) · scaled⁻¹ · diag(s)``) for every backend.
     """
     n = a.shape[0]
@@ -350,17 +385,26 @@ def rank_check(a, names: list[str], tol: float, method: str = "auto", upper: boo
         if not len(bad):  # CHOLMOD failed on round-off only: name the smallest pivot
             raise RankDeficientError("the reduced normal matrix is not positive definite", [])
         raise _rank_deficient(bad, names)
+    if kind == "supernodal":
+        try:
+            f = Factor(scaled, "supernodal", upper, _symbolic(scaled, kind, cache))
+        except RankDeficientError:
+            f = None
+        if f is not None and f.min_pivot() >= tol:
+            return f, s
     # SuperLU: the symmetric-mode LU of the scaled matrix names the dependent unknowns and, when there
     # are none, is the factor the caller re-uses (the first step, the covariance)
     try:
-        f = Factor(scaled, "sparse", upper)
+        lu_f = Factor(scaled, "superlu", upper)
     except RuntimeError as exc:  # SuperLU stops at an exactly zero pivot
         raise RankDeficientError(f"the reduced normal matrix is exactly singular ({exc})", []) from None
-    lu = f._lu
+    lu = lu_f._lu
     bad = np.argsort(lu.perm_c)[np.flatnonzero(np.abs(lu.U.diagonal()) < tol)]
     if len(bad):
         raise _rank_deficient(bad, names)
-    return f, s
+    if kind == "supernodal" and f is None:  # SuperLU's pivots pass where the Cholesky failed: round-off
+        raise RankDeficientError("the reduced normal matrix is not positive definite", [])
+    return (f if kind == "supernodal" else lu_f), s
 
 
 # ---------------------------------------------------------------- block-structured Schur complement
@@ -435,7 +479,7 @@ class SchurStructure:
     indices: np.ndarray
     gather: np.ndarray  # S.data = source[gather], source = [blocks, S_eg, S_gg]
     diag_pos: np.ndarray  # positions of the diagonal of S in S.data
-    symbolic: object = None  # CHOLMOD analysis of the pattern (set by ``factor``)
+    symbolic: object = None  # CHOLMOD or supernodal analysis of the pattern (set by ``factor``)
     symbolic_n: int = -1
     cache: dict = field(default_factory=dict)  # derived index arrays of this graph, filled on first use
 
