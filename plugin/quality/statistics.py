@@ -227,15 +227,6 @@ def _sub_areas(res: AdjustmentResult, k: int) -> np.ndarray:
     return u * k + v
 
 
-def _owner_sums(J: np.ndarray, owner: np.ndarray, cols: np.ndarray, n_owner: int, n_col: int) -> np.ndarray:
-    """(w · n_owner, n_col), Fortran order: at row w · owner + i, column c, the sum of J[:, i] (J (R, w))
-    over the rows with that owner and column (one bincount: each sum runs in row order)."""
-    w = J.shape[1]
-    key = (cols * (w * n_owner) + owner * w)[:, None] + np.arange(w)
-    sums = np.bincount(key.ravel(), weights=J.ravel(), minlength=w * n_owner * n_col)
-    return sums.reshape(n_col, w * n_owner).T
-
-
 def _jacobian_t_groups(bs, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
     """(Jcᵀ Z, Jpᵀ Z) for the columns c0:c1 of Z from the Jacobian blocks (``solve.linalg.BlockSchur``).
 
@@ -245,6 +236,8 @@ def _jacobian_t_groups(bs, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) ->
     Jc's columns as in ``BlockSchur.jc_dot``: 6 per image, then the camera-wide unknowns. Both in
     Fortran order, as scipy's dense form of a CSC product (the sparse path).
     """
+    from ..solve import kernels  # numba: loaded with the first normal equations, not with the package
+
     st = bs.st
     k = len(st.obs_image)
     n, m, g = (st.n_img if st.eo else 0), st.n_pt, st.n_glob
@@ -252,18 +245,18 @@ def _jacobian_t_groups(bs, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) ->
     flat = ((cols >= c0) & (cols < c1)).T.ravel()  # the rows 2o + a of Z in these columns
     rows = slice(None) if flat.all() else np.flatnonzero(flat)
     col = cols.T.ravel()[rows] - c0
-    dd = d.reshape(2 * k, 1)[rows]
-    p = _owner_sums(bs.B.reshape(2 * k, 3)[rows] * dd, np.repeat(st.obs_point, 2)[rows], col, m, nc)
+    dd = d.reshape(2 * k)[rows]
+    p = kernels.owner_sums(bs.B.reshape(2 * k, 3)[rows], dd, np.repeat(st.obs_point, 2)[rows], col, m, nc)
     y = np.zeros((6 * n + g, nc), order="F")
     if n:
-        y[: 6 * n] = _owner_sums(bs.A.reshape(2 * k, 6)[rows] * dd, np.repeat(st.obs_image, 2)[rows], col, n, nc)
+        y[: 6 * n] = kernels.owner_sums(bs.A.reshape(2 * k, 6)[rows], dd, np.repeat(st.obs_image, 2)[rows], col, n, nc)
     for a in (0, 1):
         obs = np.flatnonzero((cols[a] >= c0) & (cols[a] < c1))
         col_a, d_a = cols[a, obs] - c0, d[obs, a, None]
         for cb in bs.cams:
             J, local = (cb.jx, cb.cx) if a == 0 else (cb.jy, cb.cy)
             own, hit = _camera_rows(cb.obs, obs, k)
-            y[6 * n + cb.col + local] += _owner_sums(J[own] * d_a[hit], 0, col_a[hit], 1, nc)
+            y[6 * n + cb.col + local] += kernels.owner_sums(J[own], d_a[hit, 0], 0, col_a[hit], 1, nc)
     return y, p
 
 

@@ -25,6 +25,7 @@ __all__ = [
     "pair_sums",
     "image_we_products",
     "point_we_products",
+    "owner_sums",
 ]
 
 
@@ -208,4 +209,22 @@ def point_we_products(WeT, obs_image, pt_order, pt_starts, Y: np.ndarray) -> np.
         lambda p0, p1: _point_we_products(WeT, obs_image, pt_order, pt_starts, p0, p1, Y, out),
         balanced_ranges(pt_starts, workers()),
     )
+    return out
+
+
+@jit
+def _owner_sums(J, f, owner, col, out):
+    w = J.shape[1]
+    for r in range(J.shape[0]):
+        o, c, fr = owner[r], col[r], f[r]
+        for i in range(w):
+            out[w * o + i, c] += J[r, i] * fr
+
+
+def owner_sums(J: np.ndarray, f: np.ndarray, owner, col: np.ndarray, n_owner: int, n_col: int) -> np.ndarray:
+    """(w · n_owner, n_col), Fortran order: at row w · owner + i, column c, Σ J[r, i] f[r] over the rows r with
+    that owner and column, in row order (J (R, w); ``owner`` an array or one owner for every row)."""
+    out = np.zeros((J.shape[1] * n_owner, n_col), order="F")
+    owner = np.broadcast_to(np.asarray(owner, dtype=np.int64), (len(J),))
+    _owner_sums(np.ascontiguousarray(J), np.ascontiguousarray(f, dtype=float), owner, np.asarray(col, np.int64), out)
     return out

@@ -804,7 +804,6 @@ class BlockSchur:
 
         st = self.st
         n, g, m = (st.n_img if st.eo else 0), st.n_glob, st.n_pt
-        u = np.matmul(Vinv, self.gp[:, :, None])  # (m, 3, 1)
         blocks = np.zeros((len(st.block_row), 6, 6))
         seg = self.Ueg.copy()
         rhs_e = self.gc[: 6 * n].reshape(n, 6).copy()
@@ -818,25 +817,38 @@ class BlockSchur:
             blocks -= kernels.pair_sums(Vinv, self.WeT, st.pt_order, st.pt_starts, self._track_pairs(), len(blocks))
         if lam > 0 and g:
             Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
-        if g:
-            rhs_g -= tdot(self.Wg.reshape(-1, g), u.ravel())
-        # W_e V⁻¹ gp, W_e V⁻¹ W_g and W_g V⁻¹ W_g, in pieces of columns of W_g (at most 64 MB each)
+        # W_e V⁻¹ [gp | W_g] and W_gᵀ V⁻¹ [gp | W_g], in pieces of columns of W_g (at most 64 MB each); the
+        # pieces go into one buffer kept on the structure (fresh arrays of this size cost page faults each call)
         step = max(1, min(g, (1 << 23) // max(3 * m, 1)))
         for c0 in range(0, max(g, 1), step):
-            cs = slice(c0, min(g, c0 + step))
-            zc = np.matmul(Vinv, self.Wg[:, :, cs])  # V⁻¹ W_g (m, 3, c)
+            c1 = min(g, c0 + step)
+            lead = 1 if c0 == 0 else 0  # V⁻¹ gp rides along with the first piece
+            Z = self._buffer((m, 3, lead + c1 - c0))
+            if lead:
+                np.matmul(Vinv, self.gp[:, :, None], out=Z[:, :, :1])
+            if c1 > c0:
+                np.matmul(Vinv, self.Wg[:, :, c0:c1], out=Z[:, :, lead:])
             if g:
-                Sgg[:, cs] -= tdot(self.Wg.reshape(-1, g), zc.reshape(3 * m, -1))
+                wz = tdot(self.Wg.reshape(-1, g), Z.reshape(3 * m, -1))  # (g, lead + c)
+                if lead:
+                    rhs_g -= wz[:, 0]
+                Sgg[:, c0:c1] -= wz[:, lead:]
             if n:
-                Z = np.concatenate([u, zc], axis=2) if c0 == 0 else zc  # V⁻¹ gp rides along with the first piece
                 wz = kernels.image_we_products(self.WeT, st.obs_point, st.img_order, st.img_starts, Z)
-                if c0 == 0:
+                if lead:
                     rhs_e -= wz[:, :, 0]
-                    wz = wz[:, :, 1:]
-                seg[:, :, cs] -= wz
+                seg[:, :, c0:c1] -= wz[:, :, lead:]
         src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
         return S, np.concatenate([rhs_e.ravel(), rhs_g])
+
+    def _buffer(self, shape: tuple) -> np.ndarray:
+        """A scratch array of ``shape`` (contents undefined), re-used between states of one structure."""
+        size = int(np.prod(shape))
+        buf = self.st.cache.get("scratch")
+        if buf is None or buf.size < size:
+            buf = self.st.cache["scratch"] = np.empty(size)
+        return buf[:size].reshape(shape)
 
     def back(self, dc: np.ndarray, Vinv: np.ndarray) -> np.ndarray:
         """Point steps dp (m, 3) = V_λ⁻¹ (gp − Wᵀ dc)."""
