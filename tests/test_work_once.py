@@ -132,3 +132,44 @@ def test_first_round_is_slim_when_not_last(adjusted):
         assert vc.first.precision.normal is None and vc.first.cofactors is None
         cp = blk.control_point
         assert np.all(np.isfinite(vc.first.point_cov[cp]))
+
+
+@pytest.mark.parametrize("cameras", [1, 2])
+def test_few_cofactors_of_the_blocks_equal_the_dense_form(monkeypatch, cameras):
+    """h = b V⁻¹ bᵀ + uᵀ M u and Q_pp = V⁻¹ + Y_pᵀ M Y_p hold for any symmetric M in place of Qcc: the
+    block form (point by point, on each point's rows) against the generic form's dense design rows."""
+    from dataclasses import replace
+
+    import orthoap.solve.normal_equations as neq
+    from orthoap import SimulationSpec, simulate_block
+    from orthoap.solve.adjustment import _prepare
+    from orthoap.solve.linalg import inv3
+
+    sim = simulate_block(SimulationSpec(strips=2, photos=5, grid="dense", points_per_image=25, tilt_deg=2.0, seed=4))
+    b = with_ap_set(sim.block, "ebner12")
+    rng = np.random.default_rng(4)
+    cams = [
+        replace(b.cameras[0], name=f"cam{j}", ap_values=rng.normal(0, 0.03, b.cameras[0].ap.n)) for j in range(cameras)
+    ]
+    b = b.replace(cameras=cams, image_camera=np.arange(b.n_images) % cameras)
+    blk, lay, sref, w = _prepare(b, AdjustOptions())
+    block_ne = neq.build_normal_equations(blk, lay, w)
+    assert isinstance(block_ne, neq.BlockNormalEquations)
+    monkeypatch.setattr(neq, "structured", lambda *a: False)
+    generic = neq.build_normal_equations(blk, lay, w)
+    Vinv = inv3(block_ne.V)
+    M = rng.normal(size=(lay.n, lay.n))
+    M = M @ M.T / lay.n
+
+    def qdot(z):
+        return M @ z
+
+    pts = np.array([3, 17, 40, blk.n_points - 1])
+    obs = np.flatnonzero(np.isin(blk.obs_point, pts[:3]))[::2]  # some observations of three of them
+    h, Qpp = block_ne.few_cofactors(Vinv, qdot, obs, pts)
+    h_ref, Qpp_ref = generic.few_cofactors(inv3(generic.V), qdot, obs, pts)
+    np.testing.assert_allclose(h, h_ref, rtol=1e-10, atol=1e-12 * np.abs(h_ref).max())
+    np.testing.assert_allclose(Qpp, Qpp_ref, rtol=1e-10, atol=1e-12 * np.abs(Qpp_ref).max())
+    bb = block_ne.blocks.B[obs]
+    bvb = np.einsum("oac,oac->oa", np.matmul(bb, Vinv[blk.obs_point[obs]]), bb)
+    assert np.abs(h - bvb).max() > 1e-6 * np.abs(h).max()  # the camera-side term is not negligible here

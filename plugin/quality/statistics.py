@@ -227,8 +227,9 @@ def _sub_areas(res: AdjustmentResult, k: int) -> np.ndarray:
     return u * k + v
 
 
-def _jacobian_t_groups(bs, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
-    """(Jcᵀ Z, Jpᵀ Z) for the columns c0:c1 of Z from the Jacobian blocks (``solve.linalg.BlockSchur``).
+def _jacobian_t_groups(bs, d: np.ndarray, cols: np.ndarray, c0: int, c1: int, points: bool = True):
+    """(Jcᵀ Z, Jpᵀ Z) for the columns c0:c1 of Z from the Jacobian blocks (``solve.linalg.BlockSchur``);
+    only Jcᵀ Z with ``points=False``.
 
     Z (2k, n_col) has d[o, a] in row 2o + a, column cols[a, o]: one entry a row, so Jᵀ Z sums Jacobian
     rows per unknown's owner (point, image, camera) and column, without the sparse Jc (building it
@@ -246,7 +247,6 @@ def _jacobian_t_groups(bs, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) ->
     rows = slice(None) if flat.all() else np.flatnonzero(flat)
     col = cols.T.ravel()[rows] - c0
     dd = d.reshape(2 * k)[rows]
-    p = kernels.owner_sums(bs.B.reshape(2 * k, 3)[rows], dd, np.repeat(st.obs_point, 2)[rows], col, m, nc)
     y = np.zeros((6 * n + g, nc), order="F")
     if n:
         y[: 6 * n] = kernels.owner_sums(bs.A.reshape(2 * k, 6)[rows], dd, np.repeat(st.obs_image, 2)[rows], col, n, nc)
@@ -257,7 +257,9 @@ def _jacobian_t_groups(bs, d: np.ndarray, cols: np.ndarray, c0: int, c1: int) ->
             J, local = (cb.jx, cb.cx) if a == 0 else (cb.jy, cb.cy)
             own, hit = _camera_rows(cb.obs, obs, k)
             y[6 * n + cb.col + local] += kernels.owner_sums(J[own], d_a[hit, 0], 0, col_a[hit], 1, nc)
-    return y, p
+    if not points:
+        return y
+    return y, kernels.owner_sums(bs.B.reshape(2 * k, 3)[rows], dd, np.repeat(st.obs_point, 2)[rows], col, m, nc)
 
 
 def _camera_rows(cam_obs: np.ndarray, obs: np.ndarray, k: int):
@@ -307,8 +309,9 @@ def _mean_variance_ratios(res: AdjustmentResult, cell: np.ndarray, n_cells: int,
 
     d: σᵢ/σ_ref, so zᵀ Q_ṽṽ z is the variance factor of the sum of the raw residuals of the group;
     zᵀ Q_ṽṽ z = zᵀz − yᵀ Qcc y − pᵀ V⁻¹ p with p = Jpᵀz, y = Jcᵀz − W V⁻¹ p. All groups at once:
-    the z of the groups are the columns of one matrix Z, Qcc y one multi-column solve
-    (in pieces of columns on large blocks, to bound the dense Jpᵀ Z).
+    the z of the groups are the columns of one matrix Z, Qcc y one multi-column solve. The block
+    form sums p, V⁻¹ p, pᵀ V⁻¹ p and W V⁻¹ p point by point (``kernels.point_variance_terms``); the
+    generic form works in pieces of columns on large blocks, to bound the dense Jpᵀ Z.
     """
     prec, blk = res.precision, res.block
     ne, Vinv = prec.normal, prec.Vinv
@@ -320,13 +323,25 @@ def _mean_variance_ratios(res: AdjustmentResult, cell: np.ndarray, n_cells: int,
     num = np.bincount(cols.ravel(), weights=(r * d**2).T.ravel(), minlength=n_col)
     q = np.empty(n_col)
     step = max(1, min(n_col, (1 << 24) // max(3 * m, 1)))  # pieces of Jpᵀ Z of at most 128 MB
+    bs = getattr(ne, "blocks", None)
+    if bs is not None:  # the point terms per point, by a compiled loop: no (3m, c) arrays
+        from ..solve import kernels
+
+        st = bs.st
+        step = n_col
     for c0 in range(0, n_col, step):
         c1 = min(n_col, c0 + step)
-        y, p = _jacobian_t_z(ne, d, cols, c0, c1)  # Jcᵀ Z (n, c), Jpᵀ Z (3m, c), Fortran order
-        vp = np.matmul(Vinv, p.reshape(m, 3, -1)).reshape(3 * m, -1)
-        y -= _w_times(ne, vp)
+        if bs is not None:
+            y = _jacobian_t_groups(bs, d, cols, c0, c1, points=False)  # Jcᵀ Z (n, c), Fortran order
+            args = (bs.B, d, cols, c0, c1, Vinv, bs.WeT, bs.Wg, st.pt_order, st.pt_starts, st.obs_image, y)
+            pvp = kernels.point_variance_terms(*args)  # y −= W V⁻¹ p in place, pᵀ V⁻¹ p per column
+        else:
+            y, p = _jacobian_t_z(ne, d, cols, c0, c1)  # Jcᵀ Z (n, c), Jpᵀ Z (3m, c), Fortran order
+            vp = np.matmul(Vinv, p.reshape(m, 3, -1)).reshape(3 * m, -1)
+            y -= _w_times(ne, vp)
+            pvp = np.sum(p * vp, axis=0)
         qy = prec.Qcc.dot(y).reshape(y.shape)
-        q[c0:c1] = zz[c0:c1] - np.sum(y * qy, axis=0) - np.sum(p * vp, axis=0)
+        q[c0:c1] = zz[c0:c1] - np.sum(y * qy, axis=0) - pvp
     with np.errstate(divide="ignore", invalid="ignore"):
         out = np.where(q > 0, num / np.where(q > 0, q, 1.0), np.nan)
     return out.reshape(2, n_cells).T

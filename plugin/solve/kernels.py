@@ -26,6 +26,7 @@ __all__ = [
     "image_we_products",
     "point_we_products",
     "owner_sums",
+    "point_variance_terms",
 ]
 
 
@@ -228,3 +229,47 @@ def owner_sums(J: np.ndarray, f: np.ndarray, owner, col: np.ndarray, n_owner: in
     owner = np.broadcast_to(np.asarray(owner, dtype=np.int64), (len(J),))
     _owner_sums(np.ascontiguousarray(J), np.ascontiguousarray(f, dtype=float), owner, np.asarray(col, np.int64), out)
     return out
+
+
+@jit
+def _point_variance_terms(B, d, cols, c0, c1, Vinv, WeT, Wg, order, starts, oi, ne, y, qp):
+    nc = c1 - c0
+    g = Wg.shape[2]
+    p = np.zeros((3, nc))
+    vp = np.zeros((3, nc))
+    for pt in range(len(starts) - 1):
+        p[:] = 0.0
+        for e in range(starts[pt], starts[pt + 1]):
+            o = order[e]
+            for a in range(2):
+                c = cols[a, o]
+                if c0 <= c < c1:
+                    for j in range(3):
+                        p[j, c - c0] += B[o, a, j] * d[o, a]
+        for j in range(3):
+            for c in range(nc):
+                vp[j, c] = Vinv[pt, j, 0] * p[0, c] + Vinv[pt, j, 1] * p[1, c] + Vinv[pt, j, 2] * p[2, c]
+        for c in range(nc):
+            qp[c] += p[0, c] * vp[0, c] + p[1, c] * vp[1, c] + p[2, c] * vp[2, c]
+        if ne:
+            for e in range(starts[pt], starts[pt + 1]):
+                o = order[e]
+                r0 = 6 * oi[o]
+                for b in range(6):
+                    for c in range(nc):
+                        y[r0 + b, c] -= WeT[o, 0, b] * vp[0, c] + WeT[o, 1, b] * vp[1, c] + WeT[o, 2, b] * vp[2, c]
+        for q in range(g):
+            for c in range(nc):
+                y[ne + q, c] -= Wg[pt, 0, q] * vp[0, c] + Wg[pt, 1, q] * vp[1, c] + Wg[pt, 2, q] * vp[2, c]
+
+
+def point_variance_terms(B, d, cols, c0: int, c1: int, Vinv, WeT, Wg, pt_order, pt_starts, obs_image, y) -> np.ndarray:
+    """For the columns c0:c1 of Z (d[o, a] in row 2o + a, column cols[a, o]): p = Jpᵀ Z per point, y −= W V⁻¹ p
+    in place (y (6n + g, c1 − c0): J_cᵀ Z), and pᵀ V⁻¹ p per column (returned), with no (3m, c) array."""
+    qp = np.zeros(c1 - c0)
+    ne = y.shape[0] - Wg.shape[2]
+    _point_variance_terms(
+        B, np.ascontiguousarray(d), np.ascontiguousarray(cols, dtype=np.int64), c0, c1, Vinv,
+        WeT, Wg, pt_order, pt_starts, obs_image, ne, y, qp,
+    )  # fmt: skip
+    return qp

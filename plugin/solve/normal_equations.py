@@ -249,30 +249,62 @@ class BlockNormalEquations:
         return self.blocks.observation_cofactors(Vinv, Q)
 
     def few_cofactors(self, Vinv: np.ndarray, qdot, obs: np.ndarray, pts: np.ndarray):
-        """(h = a Qxx aᵀ (len(obs), 2) per image coordinate, Q_pp (len(pts), 3, 3)) from one solve ``qdot``."""
+        """(h = a Qxx aᵀ (len(obs), 2) per image coordinate, Q_pp (len(pts), 3, 3)) from one solve ``qdot``.
+
+        Point by point over the points of ``obs`` and ``pts``: Y_p = W_p V_p⁻¹ lives on the rows of the
+        point's images and the camera-wide rows only, and so does u = a_c − Y_p bᵀ of each of its
+        observations; the one dense array is Z (N, 2 len(obs) + 3 len(pts)), the solve's right-hand side.
+        """
         bs = self.blocks
         st = bs.st
         n_img = st.n_img if st.eo else 0
-        g, N = st.n_glob, st.n
+        g, N, ne = st.n_glob, st.n, 6 * (st.n_img if st.eo else 0)
         op = st.obs_point
+        obs, pts = np.asarray(obs, np.int64), np.asarray(pts, np.int64)
         need = np.unique(np.concatenate([op[obs], pts]))
-        sel = np.flatnonzero(np.isin(op, need))  # every observation of those points
-        li = np.searchsorted(need, op[sel])
-        Y = np.zeros((len(need), N, 3))
-        if n_img:
-            rows = 6 * st.obs_image[sel][:, None] + np.arange(6)
-            np.add.at(Y, (li[:, None], rows), np.swapaxes(bs.WeT[sel], 1, 2))
-        if g:
-            Y[:, 6 * n_img :, :] = np.swapaxes(bs.Wg[need], 1, 2)
-        Y = np.matmul(Y, Vinv[need])  # W_p V_p⁻¹
-        ac = np.zeros((len(obs), N, 2))
-        if n_img:
-            rows = 6 * st.obs_image[obs][:, None] + np.arange(6)
-            ac[np.arange(len(obs))[:, None], rows, :] += np.swapaxes(bs.A[obs], 1, 2)
-        if g:
-            ac[:, 6 * n_img :, :] += np.swapaxes(bs.camera_rows(obs), 1, 2)
-        po, pp = np.searchsorted(need, op[obs]), np.searchsorted(need, pts)
-        return _few_cofactors_from(Y, ac, bs.B[obs], Vinv[op[obs]], Vinv[pts], po, pp, qdot)
+        obs_by_point = np.argsort(op[obs], kind="stable")
+        obs_first = np.searchsorted(op[obs][obs_by_point], need)
+        obs_last = np.searchsorted(op[obs][obs_by_point], need, side="right")
+        pt_pos = {int(p): j for j, p in enumerate(pts)}
+        cam_rows = bs.camera_rows(obs) if g else None  # (o, 2, g)
+        Z = np.zeros((N, 2 * len(obs) + 3 * len(pts)))
+        parts = []
+        for q, p in enumerate(need):
+            po = st.pt_order[st.pt_starts[p] : st.pt_starts[p + 1]]  # the point's observations
+            blocks, inv = np.unique(st.obs_image[po], return_inverse=True) if n_img else (np.zeros(0, np.int64), None)
+            rows = np.concatenate([(6 * blocks[:, None] + np.arange(6)).ravel(), ne + np.arange(g)])
+            Y = np.zeros((len(rows), 3))
+            if n_img:  # W_e,o V_p⁻¹ of each observation, added per image
+                np.add.at(
+                    Y,
+                    (6 * inv[:, None] + np.arange(6)).ravel(),
+                    (np.swapaxes(bs.WeT[po], 1, 2) @ Vinv[p]).reshape(-1, 3),
+                )
+            if g:
+                Y[len(rows) - g :] = bs.Wg[p].T @ Vinv[p]
+            j = obs_by_point[obs_first[q] : obs_last[q]]  # the positions in ``obs`` of the point's observations
+            U = -np.einsum("lc,jac->jla", Y, bs.B[obs[j]])  # (J, L, 2)
+            if n_img:
+                loc = 6 * np.searchsorted(blocks, st.obs_image[obs[j]])
+                U[np.arange(len(j))[:, None], loc[:, None] + np.arange(6)] += np.swapaxes(bs.A[obs[j]], 1, 2)
+            if g:
+                U[:, len(rows) - g :] += np.swapaxes(cam_rows[j], 1, 2)
+            cols = (2 * j[:, None] + np.arange(2)).ravel()
+            Z[np.ix_(rows, cols)] = np.swapaxes(U, 0, 1).reshape(len(rows), -1)
+            c = pt_pos.get(int(p))
+            if c is not None:
+                Z[rows, 2 * len(obs) + 3 * c : 2 * len(obs) + 3 * c + 3] = Y
+            parts.append((rows, j, U, c, Y))
+        QZ = qdot(Z).reshape(Z.shape) if N and Z.shape[1] else Z
+        b = bs.B[obs]
+        h = np.einsum("oac,oac->oa", np.matmul(b, Vinv[op[obs]]), b)  # b V⁻¹ bᵀ per row
+        Qpp = Vinv[pts].copy()
+        for rows, j, U, c, Y in parts:
+            q = QZ[rows]
+            h[j] += np.einsum("jla,lja->ja", U, q[:, 2 * j[:, None] + np.arange(2)])
+            if c is not None:
+                Qpp[c] += Y.T @ q[:, 2 * len(obs) + 3 * c : 2 * len(obs) + 3 * c + 3]
+        return h, Qpp
 
     def release(self) -> None:
         self.blocks = self.Jp = self.jc_source = self._U = self._W = self.last_step = None

@@ -375,59 +375,64 @@ def _factor(v, sn_start, row_ptr, rows, panel_ptr, owner):
 
 
 @jit
-def _solve(v, sn_start, row_ptr, rows, panel_ptr, y):
-    """In place: y := (L Lᵀ)⁻¹ y, y (n, k) in the new numbering."""
+def _solve(v, sn_start, row_ptr, rows, panel_ptr, perm, y):
+    """In place: y := A⁻¹ y for y (n, k) in A's numbering (row i of P A Pᵀ is y[perm[i]])."""
     ns = len(sn_start) - 1
     k = y.shape[1]
-    for s in range(ns):
+    for s in range(ns):  # forward: L z = P y
         c0 = sn_start[s]
         nc = sn_start[s + 1] - c0
         r0 = row_ptr[s]
         nr = row_ptr[s + 1] - r0
         P = v[panel_ptr[s] : panel_ptr[s + 1]].reshape((nr, nc))
+        yc = np.empty((nc, k))
+        for j in range(nc):
+            yc[j] = y[perm[c0 + j]]
         for j0 in range(0, nc, _CHUNK):
             j1 = min(nc, j0 + _CHUNK)
             for j in range(j0, j1):
                 for c in range(k):
-                    t = y[c0 + j, c]
+                    t = yc[j, c]
                     for q in range(j0, j):
-                        t -= P[j, q] * y[c0 + q, c]
-                    y[c0 + j, c] = t / P[j, j]
+                        t -= P[j, q] * yc[q, c]
+                    yc[j, c] = t / P[j, j]
             if j1 < nc:
                 lo = np.ascontiguousarray(P[j1:nc, j0:j1])
-                y[c0 + j1 : c0 + nc] -= np.dot(lo, np.ascontiguousarray(y[c0 + j0 : c0 + j1]))
+                yc[j1:nc] -= np.dot(lo, np.ascontiguousarray(yc[j0:j1]))
+        for j in range(nc):
+            y[perm[c0 + j]] = yc[j]
         if nr > nc:
-            upd = np.dot(np.ascontiguousarray(P[nc:, :]), np.ascontiguousarray(y[c0 : c0 + nc]))
+            upd = np.dot(np.ascontiguousarray(P[nc:, :]), yc)
             for i in range(nr - nc):
-                r = rows[r0 + nc + i]
+                r = perm[rows[r0 + nc + i]]
                 for c in range(k):
                     y[r, c] -= upd[i, c]
-    for s in range(ns - 1, -1, -1):
+    for s in range(ns - 1, -1, -1):  # back: Lᵀ x = z
         c0 = sn_start[s]
         nc = sn_start[s + 1] - c0
         r0 = row_ptr[s]
         nr = row_ptr[s + 1] - r0
         P = v[panel_ptr[s] : panel_ptr[s + 1]].reshape((nr, nc))
+        yc = np.empty((nc, k))
+        for j in range(nc):
+            yc[j] = y[perm[c0 + j]]
         if nr > nc:
             yr = np.empty((nr - nc, k))
             for i in range(nr - nc):
-                yr[i] = y[rows[r0 + nc + i]]
-            upd = np.dot(np.ascontiguousarray(P[nc:, :].T), yr)
-            for j in range(nc):
-                for c in range(k):
-                    y[c0 + j, c] -= upd[j, c]
+                yr[i] = y[perm[rows[r0 + nc + i]]]
+            yc -= np.dot(np.ascontiguousarray(P[nc:, :].T), yr)
         for j1 in range(nc, 0, -_CHUNK):
             j0 = max(0, j1 - _CHUNK)
             if j1 < nc:
-                y[c0 + j0 : c0 + j1] -= np.dot(
-                    np.ascontiguousarray(P[j1:nc, j0:j1].T), np.ascontiguousarray(y[c0 + j1 : c0 + nc])
-                )
+                yc[j0:j1] -= np.dot(np.ascontiguousarray(P[j1:nc, j0:j1].T), np.ascontiguousarray(yc[j1:nc]))
             for j in range(j1 - 1, j0 - 1, -1):
                 for c in range(k):
-                    t = y[c0 + j, c]
+                    t = yc[j, c]
                     for q in range(j + 1, j1):
-                        t -= P[q, j] * y[c0 + q, c]
-                    y[c0 + j, c] = t / P[j, j]
+                        t -= P[q, j] * yc[q, c]
+                    yc[j, c] = t / P[j, j]
+        for j in range(nc):
+            y[perm[c0 + j]] = yc[j]
 
 
 def factor_values(sym: Symbolic, a: sp.csr_matrix) -> tuple[np.ndarray, float]:
@@ -445,11 +450,24 @@ def factor_values(sym: Symbolic, a: sp.csr_matrix) -> tuple[np.ndarray, float]:
 def solve_values(sym: Symbolic, v: np.ndarray, b: np.ndarray) -> np.ndarray:
     """A⁻¹ b for the factor panels ``v`` (b: (n,) or (n, k))."""
     b = np.asarray(b, dtype=float)
-    y = np.ascontiguousarray(b.reshape(sym.n, -1)[sym.perm])
-    _solve(v, sym.sn_start, sym.row_ptr, sym.rows, sym.panel_ptr, y)
-    x = np.empty_like(y)
-    x[sym.perm] = y
-    return x.reshape(b.shape)
+    y = np.array(b.reshape(sym.n, -1), order="C")  # the one copy: solved in place
+    _solve(v, sym.sn_start, sym.row_ptr, sym.rows, sym.panel_ptr, sym.perm, y)
+    return y.reshape(b.shape)
+
+
+@jit
+def _lower_entries(v, sn_start, row_ptr, rows, panel_ptr, indptr, indices, data):
+    for s in range(len(sn_start) - 1):
+        c0 = sn_start[s]
+        nc = sn_start[s + 1] - c0
+        r0 = row_ptr[s]
+        nr = row_ptr[s + 1] - r0
+        for c in range(nc):
+            e = indptr[c0 + c]
+            for t in range(c, nr):
+                indices[e] = rows[r0 + t]
+                data[e] = v[panel_ptr[s] + t * nc + c]
+                e += 1
 
 
 def lower_csc(sym: Symbolic, v: np.ndarray) -> sp.csc_matrix:
@@ -458,10 +476,6 @@ def lower_csc(sym: Symbolic, v: np.ndarray) -> sp.csc_matrix:
     nr = np.diff(sym.row_ptr)
     col_len = np.repeat(nr, nc) - (np.arange(sym.n) - np.repeat(sym.sn_start[:-1], nc))
     indptr = np.concatenate([[0], np.cumsum(col_len)])
-    # entry e of column j (local column c of supernode s, row index t of the panel, t ≥ c)
-    s_of = np.repeat(sym.owner, col_len)
-    c_of = np.repeat(np.arange(sym.n) - sym.sn_start[sym.owner], col_len)
-    t_of = np.arange(indptr[-1]) - np.repeat(indptr[:-1], col_len) + c_of
-    data = v[sym.panel_ptr[s_of] + t_of * nc[s_of] + c_of]
-    indices = sym.rows[sym.row_ptr[s_of] + t_of]
+    indices, data = np.empty(indptr[-1], np.int64), np.empty(indptr[-1])
+    _lower_entries(v, sym.sn_start, sym.row_ptr, sym.rows, sym.panel_ptr, indptr, indices, data)
     return sp.csc_matrix((data, indices, indptr), shape=(sym.n, sym.n))
