@@ -42,6 +42,8 @@ class AdjustOptions:
     initial_damping : float
         Marquardt λ (relative to the diagonal) at the start.
     solver : "auto" | "dense" | "sparse"
+        The reduced system's factorisation: dense LAPACK, or sparse (CHOLMOD when the ``cholmod`` extra
+        is installed, else orthoap's supernodal Cholesky); "auto" is dense up to 600 unknowns.
     rank_tol : float
         Pivot threshold of the rank check on the unit-diagonal reduced matrix.
     covariance : bool

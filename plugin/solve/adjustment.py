@@ -109,7 +109,7 @@ class AdjustmentResult:
         ``cofactors`` (Qcc of the reduced unknowns) and ``point_cov`` ((n_pt, 3, 3) σ0² Q of every object
         point, ground units²) are its fields, read through
     options : the options the adjustment ran with; solver : the backend that solved the reduced
-        system ("dense", "sparse" (SuperLU) or "cholmod")
+        system ("dense", "supernodal" (orthoap's) or "cholmod")
     """
 
     block: Block

@@ -284,7 +284,8 @@ def cofactor_matrix(S, upper: bool = False, method: str = "auto", form: str = "a
 
     form: "dense" (full matrix), "selected" (selected inverse), "auto" (selected above ``SELECTED_MIN`` unknowns
     or when ``checked`` holds a sparse factor; dense LAPACK otherwise).
-    method: the factorisation backend for the selected form ("auto", "sparse": CHOLMOD if installed, else SuperLU).
+    method: the factorisation backend for the selected form ("auto", "sparse": CHOLMOD if installed, else
+    orthoap's supernodal Cholesky).
     checked: ``linalg.rank_check``'s (factor of diag(s) S diag(s), s), re-used instead of a new factorisation.
     """
     n = S.shape[0]
@@ -301,7 +302,7 @@ def cofactor_matrix(S, upper: bool = False, method: str = "auto", form: str = "a
     if f is None or f.method == "dense":
         f, scale = factor(S, "sparse" if method in ("auto", "dense") else method, upper), None
     lower = f.cholesky_csc()
-    if lower is None:  # pragma: no cover - SuperLU pivoted off the diagonal
+    if lower is None:  # pragma: no cover - a SuperLU factor that pivoted off the diagonal
         return DenseCofactors(_rescaled(f.inverse(), scale))
     L, perm = lower
     with serial_blas():

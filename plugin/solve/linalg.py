@@ -59,7 +59,7 @@ __all__ = [
     "CameraBlock",
 ]
 
-DENSE_MAX = 2500
+DENSE_MAX = 600  # dense LAPACK up to here; above, the supernodal Cholesky (2412 unknowns: 0.008 s against 0.12 s)
 DENSE_INVERSE_MAX = 8000  # dense LAPACK inverse up to here (tested to 12 000; crashed at 16 500, see spd_inverse)
 _CHUNK = 1 << 15  # rows per chunk of ``segment_sum`` (bounds the temporaries)
 _BLAS_SERIAL = 1 << 18  # m·n·k of one BLAS call kept below OpenBLAS's threading threshold (see ``tdot``)
