@@ -331,11 +331,12 @@ def test_shift_stats_per_ap_equal_the_stats_one_by_one():
 
     rng = np.random.default_rng(2)
     shifts = rng.normal(0, 1e-3, (4, 1001, 3))
-    for k, got in enumerate(_stats_per_ap(shifts)):
-        d = shifts[k]
+    sel = rng.random(1001) < 0.7
+    for k, got in enumerate(_stats_per_ap(shifts, sel)):
+        d = shifts[k][sel]
         assert got["rms"] == {a: float(np.sqrt(np.mean(d[:, j] ** 2))) for j, a in enumerate("xyz")}
         assert got["max"] == {a: float(np.max(np.abs(d[:, j]))) for j, a in enumerate("xyz")}
-    assert _stats_per_ap(shifts[:, :0]) == [{"rms": dict.fromkeys("xyz"), "max": dict.fromkeys("xyz")}] * 4
+    assert _stats_per_ap(shifts, np.zeros(0, int)) == [{"rms": dict.fromkeys("xyz"), "max": dict.fromkeys("xyz")}] * 4
 
 
 # ---------------------------------------------------------------- CRS: pyproj transformers made once

@@ -79,14 +79,21 @@ def tie_points(blk) -> np.ndarray:
     return tie
 
 
-def _stats_per_ap(shifts: np.ndarray) -> list[dict]:
-    """``{rms, max}`` per axis of each AP's shifts (n_ap, n, 3); each axis reduced as one contiguous row."""
-    if not shifts.shape[1]:
-        return [{"rms": {a: None for a in "xyz"}, "max": {a: None for a in "xyz"}} for _ in range(len(shifts))]
-    rows = np.ascontiguousarray(shifts.transpose(0, 2, 1))  # (n_ap, 3, n)
-    rms = np.sqrt(np.mean(rows**2, axis=2)).tolist()
-    mx = np.max(np.abs(rows), axis=2).tolist()
-    return [{"rms": dict(zip("xyz", r)), "max": dict(zip("xyz", m))} for r, m in zip(rms, mx)]
+def _stats_per_ap(shifts: np.ndarray, points) -> list[dict]:
+    """``{rms, max}`` per axis of each AP's shifts (n_ap, n_pt, 3) over ``points`` (a mask or indices).
+
+    One AP at a time: its (n, 3) rows are small enough to come from memory already mapped (a copy of
+    the whole selection is tens of MB for grun44, and fresh pages cost more than the sums)."""
+    out = []
+    for s in shifts:
+        rows = np.ascontiguousarray(s[points].T)  # (3, n): each axis reduced as one contiguous row
+        if not rows.shape[1]:
+            out.append({"rms": {a: None for a in "xyz"}, "max": {a: None for a in "xyz"}})
+            continue
+        rms = np.sqrt(np.mean(rows**2, axis=1)).tolist()
+        mx = np.max(np.abs(rows), axis=1).tolist()
+        out.append({"rms": dict(zip("xyz", rms)), "max": dict(zip("xyz", mx))})
+    return out
 
 
 def ap_effects(res: AdjustmentResult, indices: list[tuple[int, str, int]]) -> list[dict]:
@@ -97,8 +104,8 @@ def ap_effects(res: AdjustmentResult, indices: list[tuple[int, str, int]]) -> li
     rows = [i for _, _, i in indices]
     values = np.array([blk.cameras[j].ap_values[blk.cameras[j].ap.names.index(n)] for j, n, _ in indices])
     shifts = ground_shifts(res, rows, values)
-    on_tie = _stats_per_ap(shifts[:, tie_points(blk)])
-    on_check = _stats_per_ap(shifts[:, blk.check_point])
+    on_tie = _stats_per_ap(shifts, tie_points(blk))
+    on_check = _stats_per_ap(shifts, blk.check_point)
     out = []
     for k, (j, name, _) in enumerate(indices):
         g = dict(on_tie[k], check=on_check[k])
