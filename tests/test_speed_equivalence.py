@@ -469,7 +469,12 @@ def test_undistortion_as_it_was(model, params):
             n = n - np.column_stack([dn0, dn1])
         return n
 
-    assert np.array_equal(_undistort_precise(cam, uv), as_it_was(uv))
+    got, ref = _undistort_precise(cam, uv), as_it_was(uv)
+    # the Newton polish stops once the rays reproject to within POLISHED_PX: the same rays to rounding, and
+    # every ray reprojects onto its pixel (the independent check)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13)
+    back = np.asarray(cam.img_from_cam(np.column_stack([got, np.ones(len(got))]), check_cheirality=False))
+    assert np.max(np.abs(back - uv)) <= 1e-9
 
 
 @pytest.mark.parametrize("which", [0, 1], ids=["one camera", "two cameras"])

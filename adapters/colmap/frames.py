@@ -37,6 +37,7 @@ from orthoap.errors import OptionsError
 from ..options import DISTORTION_MODES
 
 D = np.diag([1.0, -1.0, -1.0])  # p_orthoap = D p_colmap
+POLISHED_PX = 1e-10  # reprojection error (px) below which an undistorted ray needs no Newton step
 
 
 def _intrinsics(cam: pycolmap.Camera) -> tuple[float, float, float, float]:
@@ -67,6 +68,8 @@ def _undistort_precise(cam: pycolmap.Camera, uv: np.ndarray, steps: int = 2) -> 
         nx, ny = n[:, 0], n[:, 1]
         f0 = img(nx, ny)
         r = f0 - uv
+        if np.max(np.abs(r)) <= POLISHED_PX:  # already at machine precision: no Jacobian to form
+            break
         jx = (img(nx + h, ny + 0.0) - f0) / h
         jy = (img(nx + 0.0, ny + h) - f0) / h
         det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
