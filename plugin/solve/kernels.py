@@ -27,6 +27,7 @@ __all__ = [
     "point_we_products",
     "owner_sums",
     "point_variance_terms",
+    "point_cross_terms",
 ]
 
 
@@ -273,3 +274,43 @@ def point_variance_terms(B, d, cols, c0: int, c1: int, Vinv, WeT, Wg, pt_order, 
         WeT, Wg, pt_order, pt_starts, obs_image, ne, y, qp,
     )  # fmt: skip
     return qp
+
+
+@jit
+def _point_cross_terms(Vinv, WeT, Wg, oi, order, starts, q, ne, p0, p1, out):
+    k = q.shape[0]
+    g = Wg.shape[2]
+    t = np.zeros((3, k))
+    for p in range(p0, p1):
+        t[:] = 0.0
+        if ne:
+            for e in range(starts[p], starts[p + 1]):
+                o = order[e]
+                c0 = 6 * oi[o]
+                for a in range(3):
+                    for j in range(k):
+                        s = 0.0
+                        for b in range(6):
+                            s += WeT[o, a, b] * q[j, c0 + b]
+                        t[a, j] += s
+        for a in range(3):
+            for j in range(k):
+                s = 0.0
+                for c in range(g):
+                    s += Wg[p, a, c] * q[j, ne + c]
+                t[a, j] += s
+        for j in range(k):
+            for a in range(3):
+                out[j, p, a] = -(Vinv[p, a, 0] * t[0, j] + Vinv[p, a, 1] * t[1, j] + Vinv[p, a, 2] * t[2, j])
+
+
+def point_cross_terms(Vinv, WeT, Wg, obs_image, pt_order, pt_starts, q: np.ndarray, ne: int) -> np.ndarray:
+    """−V⁻¹ (q W)ᵀ per point, (len(q), m, 3), for rows q (·, n) over the reduced unknowns (ne of them the
+    images'): the cross cofactors Q_kp = −(Qcc W V⁻¹)_kp when q holds rows of Qcc; per point, two threads."""
+    q = np.ascontiguousarray(q, dtype=float)
+    out = np.empty((len(q), len(pt_starts) - 1, 3))
+    each_range(
+        lambda p0, p1: _point_cross_terms(Vinv, WeT, Wg, obs_image, pt_order, pt_starts, q, ne, p0, p1, out),
+        balanced_ranges(pt_starts, workers()),
+    )
+    return out

@@ -1036,21 +1036,6 @@ class BlockSchur:
         h = np.matmul(L, _t(a))
         return 0.5 * (h + _t(h))
 
-    def w_dot(self, q: np.ndarray) -> np.ndarray:
-        """(q W)ᵀ per point (m, 3, len(q)) for rows q (·, n) over the reduced unknowns: W_e sparse, W_g as
-        the dense block it is (``w_sparse`` would hold its 3 m g entries as a sparse matrix)."""
-        st = self.st
-        n, g, k = (st.n_img if st.eo else 0), st.n_glob, len(q)
-        out = np.zeros((3 * st.n_pt, k))
-        if n:
-            from . import kernels
-
-            y = q[:, : 6 * n].T.reshape(n, 6, k)
-            out += kernels.point_we_products(self.WeT, st.obs_image, st.pt_order, st.pt_starts, y).reshape(-1, k)
-        if g:
-            out += self.Wg.reshape(-1, g) @ np.ascontiguousarray(q[:, 6 * n :].T)
-        return out.reshape(-1, 3, k)
-
     def we_times(self, x: np.ndarray) -> np.ndarray:
         """W_e x (6n, c) for x (3m, c) (the compiled per-image sums; no sparse W_e)."""
         from . import kernels

@@ -110,10 +110,14 @@ class Precision:
     def _point_cross_cofactors(self, rows: list[int]) -> np.ndarray:
         q = self._need_qcc().rows(rows)  # (k, n): rows of the symmetric Qcc
         m = len(self.Vinv)
-        if isinstance(self.normal, BlockNormalEquations):  # no sparse W with its dense camera-wide rows
-            qw = self.normal.blocks.w_dot(q)
-        else:
-            qw = np.ascontiguousarray((self.normal.W.T @ q.T).reshape(m, 3, len(rows)))
+        if isinstance(self.normal, BlockNormalEquations):  # per point by a compiled loop: no sparse W
+            from . import kernels
+
+            bs = self.normal.blocks
+            st = bs.st
+            ne = 6 * st.n_img if st.eo else 0
+            return kernels.point_cross_terms(self.Vinv, bs.WeT, bs.Wg, st.obs_image, st.pt_order, st.pt_starts, q, ne)
+        qw = np.ascontiguousarray((self.normal.W.T @ q.T).reshape(m, 3, len(rows)))
         return np.ascontiguousarray(-np.matmul(self.Vinv, qw).transpose(2, 0, 1))  # V⁻¹ (q W)ᵀ per point
 
 
