@@ -304,6 +304,17 @@ def _w_times(ne, vp: np.ndarray) -> np.ndarray:
     return out
 
 
+def _block_variance_terms(bs, Vinv: np.ndarray, d: np.ndarray, cols: np.ndarray, c0: int, c1: int):
+    """(y = Jcᵀz − W V⁻¹ p (n, c), pᵀ V⁻¹ p (c,)) for the columns c0:c1 from the Jacobian blocks, the point
+    terms by the compiled per-point loop (``kernels.point_variance_terms``)."""
+    from ..solve import kernels
+
+    st = bs.st
+    y = _jacobian_t_groups(bs, d, cols, c0, c1, points=False)  # Jcᵀ Z, Fortran order
+    args = (bs.B, d, cols, c0, c1, Vinv, bs.WeT, bs.Wg, st.pt_order, st.pt_starts, st.obs_image, y)
+    return y, kernels.point_variance_terms(*args)  # y −= W V⁻¹ p in place
+
+
 def _mean_variance_ratios(res: AdjustmentResult, cell: np.ndarray, n_cells: int, r: np.ndarray) -> np.ndarray:
     """Σ rᵢ dᵢ² / (d_gᵀ Q_ṽṽ d_g) of every sub-area g and axis (n_cells, 2) (1 for uncorrelated residuals).
 
@@ -322,19 +333,13 @@ def _mean_variance_ratios(res: AdjustmentResult, cell: np.ndarray, n_cells: int,
     zz = np.bincount(cols.ravel(), weights=d.T.ravel() ** 2, minlength=n_col)
     num = np.bincount(cols.ravel(), weights=(r * d**2).T.ravel(), minlength=n_col)
     q = np.empty(n_col)
-    step = max(1, min(n_col, (1 << 24) // max(3 * m, 1)))  # pieces of Jpᵀ Z of at most 128 MB
     bs = getattr(ne, "blocks", None)
-    if bs is not None:  # the point terms per point, by a compiled loop: no (3m, c) arrays
-        from ..solve import kernels
-
-        st = bs.st
-        step = n_col
+    # the block form holds no (3m, c) array: all columns at once; else pieces of Jpᵀ Z of at most 128 MB
+    step = n_col if bs is not None else max(1, min(n_col, (1 << 24) // max(3 * m, 1)))
     for c0 in range(0, n_col, step):
         c1 = min(n_col, c0 + step)
         if bs is not None:
-            y = _jacobian_t_groups(bs, d, cols, c0, c1, points=False)  # Jcᵀ Z (n, c), Fortran order
-            args = (bs.B, d, cols, c0, c1, Vinv, bs.WeT, bs.Wg, st.pt_order, st.pt_starts, st.obs_image, y)
-            pvp = kernels.point_variance_terms(*args)  # y −= W V⁻¹ p in place, pᵀ V⁻¹ p per column
+            y, pvp = _block_variance_terms(bs, Vinv, d, cols, c0, c1)
         else:
             y, p = _jacobian_t_z(ne, d, cols, c0, c1)  # Jcᵀ Z (n, c), Jpᵀ Z (3m, c), Fortran order
             vp = np.matmul(Vinv, p.reshape(m, 3, -1)).reshape(3 * m, -1)

@@ -275,17 +275,18 @@ def analyse(a: sp.csr_matrix) -> Symbolic:
     qo.sort_indices()
     parent = _etree(qo.indptr, qo.indices, nq)
     post = _postorder(parent, nq)
+    ipost = np.empty(nq, np.int64)
+    ipost[post] = np.arange(nq)
+    parent = np.where(parent[post] >= 0, ipost[parent[post]], -1)  # the same tree, relabelled in postorder
     order = order[post]
     qo = q[order][:, order].tocsr()
     qo.sort_indices()
-    parent = _etree(qo.indptr, qo.indices, nq)
     qptr, qrows = _structure(qo.indptr, qo.indices, parent, nq)
     # scalar numbering: the nodes in their new order, each node's rows in their original order
     size = np.bincount(node, minlength=nq)
     nstart = np.concatenate([[0], np.cumsum(size[order])])
-    by_node = np.argsort(node, kind="stable")
-    first = np.concatenate([[0], np.cumsum(size)])
-    perm = np.concatenate([by_node[first[o] : first[o + 1]] for o in order]) if nq else np.zeros(0, np.int64)
+    first = np.concatenate([[0], np.cumsum(size)])  # a node's rows are consecutive (``_nodes``)
+    perm = np.repeat(first[order] - nstart[:-1], size[order]) + np.arange(n)
     # supernodes: node j continues j − 1's when j is its parent and the structures nest
     cnt = np.diff(qptr)
     joins = np.zeros(nq, bool)
@@ -315,17 +316,23 @@ def _assemble(data, dst, total):
 
 
 @jit
+def _panel(v, sn_start, row_ptr, panel_ptr, s):
+    """(first column, columns, first row entry, rows, the row-major panel view) of supernode s."""
+    c0 = sn_start[s]
+    nc = sn_start[s + 1] - c0
+    r0 = row_ptr[s]
+    nr = row_ptr[s + 1] - r0
+    return c0, nc, r0, nr, v[panel_ptr[s] : panel_ptr[s + 1]].reshape((nr, nc))
+
+
+@jit
 def _factor(v, sn_start, row_ptr, rows, panel_ptr, owner):
     """In place: the panels become L. Returns (the first failing column or −1, its pivot or the smallest)."""
     ns = len(sn_start) - 1
     pos = np.empty(len(owner), np.int64)
     smallest = np.inf
     for s in range(ns):
-        c0 = sn_start[s]
-        nc = sn_start[s + 1] - c0
-        r0 = row_ptr[s]
-        nr = row_ptr[s + 1] - r0
-        P = v[panel_ptr[s] : panel_ptr[s + 1]].reshape((nr, nc))
+        c0, nc, r0, nr, P = _panel(v, sn_start, row_ptr, panel_ptr, s)
         for j0 in range(0, nc, _CHUNK):  # blocked left-looking inside the panel
             j1 = min(nc, j0 + _CHUNK)
             if j0 > 0:  # columns j0..j1 from all columns before them: one BLAS product
@@ -380,11 +387,7 @@ def _solve(v, sn_start, row_ptr, rows, panel_ptr, perm, y):
     ns = len(sn_start) - 1
     k = y.shape[1]
     for s in range(ns):  # forward: L z = P y
-        c0 = sn_start[s]
-        nc = sn_start[s + 1] - c0
-        r0 = row_ptr[s]
-        nr = row_ptr[s + 1] - r0
-        P = v[panel_ptr[s] : panel_ptr[s + 1]].reshape((nr, nc))
+        c0, nc, r0, nr, P = _panel(v, sn_start, row_ptr, panel_ptr, s)
         yc = np.empty((nc, k))
         for j in range(nc):
             yc[j] = y[perm[c0 + j]]
@@ -408,11 +411,7 @@ def _solve(v, sn_start, row_ptr, rows, panel_ptr, perm, y):
                 for c in range(k):
                     y[r, c] -= upd[i, c]
     for s in range(ns - 1, -1, -1):  # back: Lᵀ x = z
-        c0 = sn_start[s]
-        nc = sn_start[s + 1] - c0
-        r0 = row_ptr[s]
-        nr = row_ptr[s + 1] - r0
-        P = v[panel_ptr[s] : panel_ptr[s + 1]].reshape((nr, nc))
+        c0, nc, r0, nr, P = _panel(v, sn_start, row_ptr, panel_ptr, s)
         yc = np.empty((nc, k))
         for j in range(nc):
             yc[j] = y[perm[c0 + j]]
@@ -458,15 +457,12 @@ def solve_values(sym: Symbolic, v: np.ndarray, b: np.ndarray) -> np.ndarray:
 @jit
 def _lower_entries(v, sn_start, row_ptr, rows, panel_ptr, indptr, indices, data):
     for s in range(len(sn_start) - 1):
-        c0 = sn_start[s]
-        nc = sn_start[s + 1] - c0
-        r0 = row_ptr[s]
-        nr = row_ptr[s + 1] - r0
+        c0, nc, r0, nr, P = _panel(v, sn_start, row_ptr, panel_ptr, s)
         for c in range(nc):
             e = indptr[c0 + c]
             for t in range(c, nr):
                 indices[e] = rows[r0 + t]
-                data[e] = v[panel_ptr[s] + t * nc + c]
+                data[e] = P[t, c]
                 e += 1
 
 
