@@ -181,8 +181,8 @@ def test_two_cameras_block_residual_cofactors_and_point_covariances():
 
 def test_precision_one_step_back_equals_the_final_states(monkeypatch):
     """A converged adjustment's precision comes from the normal equations before its last step (one build
-    fewer) when that step moved no unknown by more than ``REUSE_STEP_SIGMA`` σ (raised to 0.1 here, so the last
-    step is a real one); it equals the final state's to 1e-5."""
+    fewer) when that step moved no unknown by more than ``REUSE_STEP_SIGMA`` σ (0.1; a last step above the
+    default step_sigma_tol of 0.01, so a real one); it equals the final state's to 1e-5."""
     import orthoap.solve.adjustment as adj
     from orthoap.quality.statistics import residual_cofactors
 
@@ -193,7 +193,7 @@ def test_precision_one_step_back_equals_the_final_states(monkeypatch):
     monkeypatch.setattr(adj, "build_normal_equations", lambda *a, **k: builds.append(1) or real(*a, **k))
     # Stop on the step of about 0.05 σ, not on a rounding-level one after it (whether that one is accepted
     # is the cost's last bit), and reuse up to there: the two states then differ by a real step.
-    monkeypatch.setattr(adj, "REUSE_STEP_SIGMA", 0.1)
+    assert adj.REUSE_STEP_SIGMA == 0.1
     res = adjust(blk, AdjustOptions(cofactors="selected", step_sigma_tol=0.1))
     assert res.success and 0.01 < res.history[-1]["step_sigma"] <= adj.REUSE_STEP_SIGMA
     assert len(builds) == res.iterations  # one per iteration: none at the final state

@@ -62,7 +62,11 @@ log = logging.getLogger("orthoap")
 # last step when that step moved no unknown by more than this fraction of its σ (Cauchy-Schwarz bound,
 # ``AdjustOptions.step_sigma_tol``): the design matrix changes by O(δ), far below the precision of any σ,
 # and one build and factorisation of the normal equations is saved. The residuals and σ0 are the final ones.
-REUSE_STEP_SIGMA = 0.01
+# Measured: after a last step of 0.05 σ the cofactors agree with the final state's to 1e-5 relative, where
+# a σ estimated from r redundant observations is itself uncertain by 1/√(2r) (7e-4 at r = 10⁶). The bound
+# was 0.01 until a 12 800-image block stopped (ftol) on a step of 0.0103 σ and built and factorised its
+# normal equations once more for nothing (8.4 s of 109 s).
+REUSE_STEP_SIGMA = 0.1
 
 
 def _apply(block: Block, lay: Layout, dc: np.ndarray, dp: np.ndarray, exact_similarity: bool = True) -> Block:
