@@ -101,6 +101,28 @@ def test_reduced_system_and_back_substitution_equal_the_dense_ones(case, lam):
     _close(bs.back(dc, bs.vinv(lam)).ravel(), Vi @ (gp - W.T @ dc), 1e-10)
 
 
+def test_design_matrix_product_equals_the_dense_one(case):
+    """``jc_dot`` (the compiled image rows plus the camera-wide rows) is the dense Jc times a vector."""
+    bs, Jc, Jp, r = case
+    dc = np.random.default_rng(2).normal(size=Jc.shape[1])
+    _close(bs.jc_dot(dc), Jc @ dc, 1e-12)
+
+
+def test_compiled_inverses_equal_the_numpy_ones_bit_for_bit():
+    """``kernels.inverses3`` repeats ``inv3``'s cofactor formulas: the same bits, and V⁻¹ V = I; a matrix that
+    is not positive definite sends the whole set to ``np.linalg.inv``."""
+    rng = np.random.default_rng(4)
+    M = rng.normal(size=(5000, 3, 3))
+    V = M @ np.swapaxes(M, 1, 2) + 0.1 * np.eye(3)
+    fast = kernels.inverses3(V)
+    assert np.array_equal(fast, linalg._inv3_numpy(V))
+    np.testing.assert_allclose(fast @ V, np.broadcast_to(np.eye(3), V.shape), atol=1e-8)
+    assert np.array_equal(linalg.inv3(V), fast)
+    V[17] = np.diag([1.0, -1.0, 1.0])
+    assert kernels.inverses3(V) is None
+    np.testing.assert_allclose(linalg.inv3(V), np.linalg.inv(V), rtol=1e-12, atol=1e-12)
+
+
 def test_residual_loop_equals_predict():
     for ap, ncam in (("grun44", 1), ("ebner12", 2), ("none", 1)):
         b, _, _, w = _prepare(_block(ap, ncam), AdjustOptions())

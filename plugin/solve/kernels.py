@@ -23,6 +23,8 @@ __all__ = [
     "image_sums",
     "point_sums",
     "pair_sums",
+    "image_rows_dot",
+    "inverses3",
     "image_we_products",
     "point_we_products",
     "owner_sums",
@@ -93,6 +95,39 @@ def _point_pair_sums(Vinv, WeT, order, starts, bl, first, nb, tmax, p0, p1, bloc
                     y0, y1, y2 = Y[r, 0, u], Y[r, 1, u], Y[r, 2, u]
                     for v in range(6):
                         blocks[q, u, v] += y0 * WeT[ob, 0, v] + y1 * WeT[ob, 1, v] + y2 * WeT[ob, 2, v]
+
+
+@jit
+def _inverses3(V, p0, p1, out):
+    ok = True
+    for p in range(p0, p1):
+        a, b, c = V[p, 0, 0], V[p, 0, 1], V[p, 0, 2]
+        d, e, f = V[p, 1, 1], V[p, 1, 2], V[p, 2, 2]
+        c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+        c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+        det = a * c00 + b * c01 + c * c02
+        if not det > 0:
+            ok = False
+            continue
+        inv_det = 1.0 / det
+        out[p, 0, 0] = c00 * inv_det
+        out[p, 0, 1] = out[p, 1, 0] = c01 * inv_det
+        out[p, 0, 2] = out[p, 2, 0] = c02 * inv_det
+        out[p, 1, 1] = c11 * inv_det
+        out[p, 1, 2] = out[p, 2, 1] = c12 * inv_det
+        out[p, 2, 2] = c22 * inv_det
+    return ok
+
+
+@jit
+def _image_rows_dot(A, oi, dce, o0, o1, out):
+    for o in range(o0, o1):
+        i = oi[o]
+        for a in range(2):
+            s = 0.0
+            for b in range(6):
+                s += A[o, a, b] * dce[i, b]
+            out[o, a] += s
 
 
 @jit
@@ -190,6 +225,25 @@ def pair_sums(Vinv, WeT, pt_order, pt_starts, track_pairs, n_blocks: int) -> np.
 
     parts = each_range(one, balanced_ranges(first, workers()))
     return parts[0] if len(parts) == 1 else sum(parts)
+
+
+def inverses3(V: np.ndarray) -> np.ndarray | None:
+    """Inverses of symmetric 3 × 3 matrices (m, 3, 3) by cofactors (upper triangle read), two threads;
+    None when a determinant is not positive. The operations of ``linalg.inv3``'s formulas, in their order."""
+    V = np.ascontiguousarray(V, dtype=float)
+    out = np.empty_like(V)
+    ok = each_range(lambda p0, p1: _inverses3(V, p0, p1, out), even_ranges(len(V), workers()))
+    return out if all(ok) else None
+
+
+def image_rows_dot(A, obs_image, dce: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """out (k, 2) += A_o dce[image of o] per observation (A (k, 2, 6), dce (n, 6)), in place; returns out.
+
+    numpy's batched matmul of the (2, 6) rows took 0.5 s per call at 2.5 million observations.
+    """
+    dce = np.ascontiguousarray(dce, dtype=float)
+    each_range(lambda o0, o1: _image_rows_dot(A, obs_image, dce, o0, o1, out), even_ranges(len(A), workers()))
+    return out
 
 
 def image_we_products(WeT, obs_point, img_order, img_starts, Z: np.ndarray) -> np.ndarray:

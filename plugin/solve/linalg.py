@@ -638,7 +638,20 @@ def _t(x: np.ndarray) -> np.ndarray:
 
 
 def inv3(V: np.ndarray) -> np.ndarray:
-    """Inverses of symmetric 3 × 3 matrices (m, 3, 3) by cofactors (np.linalg.inv where one is singular)."""
+    """Inverses of symmetric 3 × 3 matrices (m, 3, 3) by cofactors (np.linalg.inv where one is singular).
+
+    Many matrices by the compiled loop (``kernels.inverses3``, the same operations; numpy's thirty
+    passes over 720 000 points took 0.2 s), a few by numpy (no compiled code loaded for them).
+    """
+    if len(V) >= 4096:
+        from . import kernels
+
+        out = kernels.inverses3(V)
+        return out if out is not None else np.linalg.inv(V)
+    return _inv3_numpy(V)
+
+
+def _inv3_numpy(V: np.ndarray) -> np.ndarray:
     a, b, c = V[:, 0, 0], V[:, 0, 1], V[:, 0, 2]
     d, e, f = V[:, 1, 1], V[:, 1, 2], V[:, 2, 2]
     c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
@@ -695,7 +708,9 @@ class BlockSchur:
         n, k = (st.n_img if st.eo else 0), len(self.WeT)
         out = np.zeros((k, 2))
         if n:
-            out += np.matmul(self.A, dc[: 6 * n].reshape(n, 6)[st.obs_image][:, :, None])[:, :, 0]
+            from . import kernels
+
+            kernels.image_rows_dot(self.A, st.obs_image, dc[: 6 * n].reshape(n, 6), out)
         for cb in self.cams:
             dg = dc[6 * n + cb.col : 6 * n + cb.col + cb.g]
             out[cb.obs, 0] += sdot(cb.jx, dg[cb.cx])
