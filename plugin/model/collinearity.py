@@ -289,13 +289,16 @@ def _uniform_columns(block: Block, io_offset, ap_offset, ne: int):
     return (0, False, 0) if col is None else col
 
 
-def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndarray, n_cols: int, cache: dict):
+def jacobian_blocks(
+    block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndarray, n_cols: int, cache: dict, empty=np.empty
+):
     """Weighted residuals and Jacobian blocks of the block-structured normal equations (one compiled pass, no CSR).
 
     Returns (r, Jc, A, cams, B) as ``weighted_jacobian`` plus r (k, 2) and B (k, 2, 3); Jc is a
     function that builds the CSR matrix on first use (the iterations need only the blocks; the
     camera blocks keep each image row's nonzero columns only, see ``CameraBlock``);
     None when the cameras' unknown columns differ (use ``predict`` + ``weighted_jacobian``).
+    ``empty`` allocates the per-observation arrays (``weighted_rows``).
     """
     ne = 6 * block.n_images if eo else 0
     col = _uniform_columns(block, io_offset, ap_offset, ne)
@@ -315,7 +318,7 @@ def jacobian_blocks(block: Block, eo: bool, io_offset, ap_offset, w_obs: np.ndar
     Cy = ap_cam.cy.reshape(ap_cam.n, -1)[apy].T if n_ap else None
     from .collinearity_loops import weighted_rows  # numba: imported with the first Jacobian
 
-    r, A, B, jx, jy = weighted_rows(block, w_obs, eo, bool(io), Cx, Cy)
+    r, A, B, jx, jy = weighted_rows(block, w_obs, eo, bool(io), Cx, Cy, empty)
 
     def build() -> sp.csr_matrix:
         """Jc as CSR: row 2o the x row (EO columns, then ``cx``), row 2o + 1 the y row."""

@@ -121,13 +121,13 @@ def camera_polynomials(cameras) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     return cam, poly, deg, base
 
 
-def _run(block, w_obs, jac, eo=False, io=False, Cx=None, Cy=None, wx=0, wy=0):
+def _run(block, w_obs, jac, eo=False, io=False, Cx=None, Cy=None, wx=0, wy=0, empty=np.empty):
     k = block.n_obs
     cam, poly, deg, base = camera_polynomials(block.cameras)
-    r = np.empty((k, 2))
-    A = np.empty((k, 2, 6)) if jac and eo else np.empty((1, 2, 6))
-    B = np.empty((k, 2, 3)) if jac else np.empty((1, 2, 3))
-    jx, jy = (np.empty((k, wx)), np.empty((k, wy))) if jac else (np.empty((1, 0)), np.empty((1, 0)))
+    r = empty((k, 2))
+    A = empty((k, 2, 6)) if jac and eo else np.empty((1, 2, 6))
+    B = empty((k, 2, 3)) if jac else np.empty((1, 2, 3))
+    jx, jy = (empty((k, wx)), empty((k, wy))) if jac else (np.empty((1, 0)), np.empty((1, 0)))
     Cx = np.zeros((1, 0)) if Cx is None else np.ascontiguousarray(Cx, float)
     Cy = np.zeros((1, 0)) if Cy is None else np.ascontiguousarray(Cy, float)
     args = (block.R, block.C, block.X, block.obs_image, block.obs_point, block.obs_camera, cam, poly, deg, base)
@@ -141,12 +141,15 @@ def weighted_residuals(block, w_obs: np.ndarray) -> np.ndarray:
     return _run(block, w_obs, False)[0]
 
 
-def weighted_rows(block, w_obs: np.ndarray, eo: bool, io: bool, Cx: np.ndarray | None, Cy: np.ndarray | None):
+def weighted_rows(
+    block, w_obs: np.ndarray, eo: bool, io: bool, Cx: np.ndarray | None, Cy: np.ndarray | None, empty=np.empty
+):
     """(r, A or None, B, jx, jy): residuals and Jacobian rows, all weighted.
 
     jx / jy hold, when ``io``, ∂x/∂c and ∂x/∂x0 (∂y/∂c and ∂y/∂y0), then the AP basis rows
-    mono · Cx (mono · Cy), Cx (D, wx) the coefficient columns of the APs acting on x.
+    mono · Cx (mono · Cy), Cx (D, wx) the coefficient columns of the APs acting on x. ``empty``:
+    what allocates the five outputs (``np.empty``, or an ``ArrayPool``'s).
     """
     wx = 2 * io + (0 if Cx is None else Cx.shape[1])
     wy = 2 * io + (0 if Cy is None else Cy.shape[1])
-    return _run(block, w_obs, True, eo, io, Cx, Cy, wx, wy)
+    return _run(block, w_obs, True, eo, io, Cx, Cy, wx, wy, empty)

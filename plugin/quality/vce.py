@@ -338,6 +338,7 @@ def _one_step_round(current: Block, masks: dict, aopt: AdjustOptions, ws: Worksp
         return None
     res = step.result
     est, qpp = light_group_estimates(res, masks, step.normal, step.Vinv, step.solve)
+    step.normal.release()  # read by nothing else: its arrays serve the next round's build
     return None if est is None else (res, est, qpp)
 
 
@@ -424,4 +425,5 @@ def estimate_variance_components(
                 "note": None if f is not None else f"not estimated: redundancy share {r:.3g} < {opt.min_redundancy}",
             }
         )
+    ws.close()  # the pool of released arrays: the analysis after the rounds does not carry it
     return VarianceComponents(res, first, groups, rounds, converged)

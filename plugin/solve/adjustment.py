@@ -273,6 +273,7 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
             break  # the precision from the normal equations one step back (REUSE_STEP_SIGMA)
         if status and not opt.covariance:
             normal = None  # converged: the normal equations at the solution are left to ``covariance``
+            ws.release()  # those of the state before: into the pool, for the caller's next build
             break
         same = ws.recall(state)
         if same is None:
@@ -289,6 +290,8 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
     elif normal is not None:  # not inverted: of the last state (not converged) or one step back (REUSE_STEP_SIGMA)
         precision = Precision(layout, sigma0, normal, Vinv=inv3(normal.V), point_ids=state.point_ids)
     v = r_state / w.obs if r_state is not None else None
+    if workspace is None:
+        ws.close()
     return _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0, v)
 
 

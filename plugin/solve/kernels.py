@@ -187,9 +187,12 @@ def camera_table(cams, k: int, g: int):
     return np.ascontiguousarray(jx), np.ascontiguousarray(jy), (ocb, orow, cxt, wx, cyt, wy)
 
 
-def image_sums(A, B, r, jx, jy, cam, order, starts, n: int, g: int):
-    """U_ee (n, 6, 6), U_eg (n, 6, g) and −J_eᵀr (n, 6) per image, W_eᵀ = BᵀA (k, 3, 6) per observation."""
-    Uee, Ueg, gce, WeT = np.zeros((n, 6, 6)), np.zeros((n, 6, g)), np.zeros((n, 6)), np.empty((len(B), 3, 6))
+def image_sums(A, B, r, jx, jy, cam, order, starts, n: int, g: int, pool=None):
+    """U_ee (n, 6, 6), U_eg (n, 6, g) and −J_eᵀr (n, 6) per image, W_eᵀ = BᵀA (k, 3, 6) per observation.
+
+    ``pool``: an ``ArrayPool`` to take the outputs from (else fresh arrays)."""
+    zeros, empty = (pool.zeros, pool.empty) if pool is not None else (np.zeros, np.empty)
+    Uee, Ueg, gce, WeT = zeros((n, 6, 6)), zeros((n, 6, g)), zeros((n, 6)), empty((len(B), 3, 6))
     each_range(
         lambda i0, i1: _segment_sums(A, r, jx, jy, cam, order, starts, i0, i1, Uee, gce, Ueg),
         balanced_ranges(starts, workers()),
@@ -198,9 +201,10 @@ def image_sums(A, B, r, jx, jy, cam, order, starts, n: int, g: int):
     return Uee, Ueg, gce, WeT
 
 
-def point_sums(B, r, jx, jy, cam, order, starts, m: int, g: int):
-    """V (m, 3, 3), −J_pᵀr (m, 3) and W_g (m, 3, g) per point."""
-    V, gp, Wg = np.zeros((m, 3, 3)), np.zeros((m, 3)), np.zeros((m, 3, g))
+def point_sums(B, r, jx, jy, cam, order, starts, m: int, g: int, pool=None):
+    """V (m, 3, 3), −J_pᵀr (m, 3) and W_g (m, 3, g) per point (``pool`` as for ``image_sums``)."""
+    zeros = pool.zeros if pool is not None else np.zeros
+    V, gp, Wg = zeros((m, 3, 3)), zeros((m, 3)), zeros((m, 3, g))
     each_range(
         lambda p0, p1: _segment_sums(B, r, jx, jy, cam, order, starts, p0, p1, V, gp, Wg),
         balanced_ranges(starts, workers()),

@@ -38,6 +38,7 @@ from ..errors import RankDeficientError
 from .cholmod import BACKEND as _CHOLMOD_BACKEND
 from .cholmod import NotPositiveDefinite
 from .cholmod import analyze as _cholmod_analyze
+from .pool import ArrayPool
 
 HAVE_CHOLMOD = _CHOLMOD_BACKEND is not None  # optional: scikit-sparse or cvxopt (``orthoap.solve.cholmod``)
 
@@ -487,6 +488,13 @@ class SchurStructure:
     def n(self) -> int:
         return 6 * self.n_img * self.eo + self.n_glob
 
+    @property
+    def pool(self) -> ArrayPool:
+        """The arrays released by this graph's finished normal equations (``orthoap.solve.pool``)."""
+        if "pool" not in self.cache:
+            self.cache["pool"] = ArrayPool()
+        return self.cache["pool"]
+
     def matches(self, obs_image, obs_point, n_img, n_pt, n_glob, eo) -> bool:
         return (
             self.obs_image is obs_image
@@ -687,7 +695,8 @@ class BlockSchur:
         n, m, g, k = (st.n_img if st.eo else 0), st.n_pt, st.n_glob, len(B)
         jx, jy, cam = kernels.camera_table(cams, k, g)
         r = np.ascontiguousarray(r)
-        self.V, self.gp, self.Wg = kernels.point_sums(B, r, jx, jy, cam, st.pt_order, st.pt_starts, m, g)
+        pool = st.pool
+        self.V, self.gp, self.Wg = kernels.point_sums(B, r, jx, jy, cam, st.pt_order, st.pt_starts, m, g, pool)
         # U_gg and −J_gᵀr: dense products of each camera block's rows (BLAS; g² per row in a loop is not)
         self.Ugg, gcg = np.zeros((g, g)), np.zeros(g)
         for cb in cams:
@@ -695,12 +704,21 @@ class BlockSchur:
                 self.Ugg[np.ix_(cols, cols)] += tdot(J, J)
                 gcg[cols] -= tdot(J, r[cb.obs, row])
         if n:
-            args = (A, B, r, jx, jy, cam, st.img_order, st.img_starts, n, g)
+            args = (A, B, r, jx, jy, cam, st.img_order, st.img_starts, n, g, pool)
             self.Uee, self.Ueg, gce, self.WeT = kernels.image_sums(*args)
         else:
             self.Uee, self.Ueg, gce = np.zeros((0, 6, 6)), np.zeros((0, 6, g)), np.zeros((0, 6))
             self.WeT = np.zeros((k, 3, 0))
         self.gc = np.concatenate([gce.ravel(), gcg])
+
+    def release(self) -> None:
+        """Hand the big arrays to the structure's pool and drop them: the caller promises that nothing reads
+        these blocks, nor what was built from them without a copy (Jp, whose data is B), any more."""
+        arrays = [self.A, self.B, self.WeT, self.V, self.gp, self.Wg, self.Uee, self.Ueg]
+        for cb in self.cams:
+            arrays += [cb.jx, cb.jy]
+        self.st.pool.give(*arrays)
+        self.A = self.B = self.WeT = self.V = self.gp = self.Wg = self.Uee = self.Ueg = self.cams = None
 
     def jc_dot(self, dc: np.ndarray) -> np.ndarray:
         """Jc dc (2k,) from the blocks: A_o dc_e(image o) + J_g,o dc_g."""

@@ -307,6 +307,10 @@ class BlockNormalEquations:
         return h, Qpp
 
     def release(self) -> None:
+        """Drop the arrays, the big ones into the structure's pool (``BlockSchur.release``): only for normal
+        equations that nothing reads any more."""
+        if self.blocks is not None:
+            self.blocks.release()
         self.blocks = self.Jp = self.jc_source = self._U = self._W = self.last_step = None
 
 
@@ -466,6 +470,11 @@ class Workspace:
             self.last[0].release()
             self.last = None
 
+    def close(self) -> None:
+        """Empty the structure's pool of released arrays (``orthoap.solve.pool``): no more builds follow."""
+        if self.structure is not None:
+            self.structure.cache.pop("pool", None)
+
 
 def build_normal_equations(
     block: Block, layout: Layout, w: Weights, workspace: Workspace | None = None
@@ -486,7 +495,8 @@ def build_normal_equations(
     st = ws.structure_for(block, n_glob, eo) if structured(n_glob, m) else None
     blocks = None
     if st is not None:
-        blocks = jacobian_blocks(block, eo, layout.io_offset, layout.ap_offset, w.obs, layout.n, st.cache)
+        args = (block, eo, layout.io_offset, layout.ap_offset, w.obs, layout.n, st.cache, st.pool.empty)
+        blocks = jacobian_blocks(*args)
     if blocks is not None:
         r, Jc, A, cams, B = blocks
         B *= free[op][:, None, :]
@@ -507,6 +517,8 @@ def build_normal_equations(
         U, W, gc = (Jc.T @ Jc).tocsr(), (Jc.T @ Jp).tocsr(), -(Jc.T @ r.ravel())
         V, gp = point_blocks(B, r, op, m)
     cost = float(np.sum(r * r))
+    if st is not None and blocks is not None:
+        st.pool.give(r)  # the sums hold what they need of the residuals
     if block.control_point.size:
         cp = block.control_point
         wc2 = (w.control * free[cp]) ** 2
