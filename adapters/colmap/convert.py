@@ -33,6 +33,10 @@ from .frames import (
 
 log = logging.getLogger("orthoap")
 
+# Observations per piece of the undistortion. Whole-block temporaries (2.5 million rays at 12 800 images)
+# were fresh pages each, and their faults cost 1.7 s of system time; pieces of this size re-use memory.
+_CHUNK = 1 << 18
+
 
 def block_from_reconstruction(
     rec: pycolmap.Reconstruction,
@@ -150,8 +154,10 @@ def _observed_frame_xy(rec, images, cam_ids, image_cam, oi, o2, uv, distortion: 
     obs_cam = image_cam[oi]
     for k, cid in enumerate(cam_ids):
         sel = np.flatnonzero(obs_cam == k)
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # checked just below
-            xy[sel] = frame_from_pixels(rec.cameras[cid], uv[sel], distortion)
+        for c0 in range(0, len(sel), _CHUNK):  # pieces: the undistortion's temporaries re-use their memory
+            part = sel[c0 : c0 + _CHUNK]
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # checked just below
+                xy[part] = frame_from_pixels(rec.cameras[cid], uv[part], distortion)
     bad = np.flatnonzero(~np.isfinite(xy).all(axis=1))
     if bad.size:
         r = int(bad[0])

@@ -39,12 +39,12 @@ def flight_geometry(block: Block) -> dict:
     c = np.array([cam.c for cam in block.cameras])[block.image_camera]
     fmt = np.array([max(cam.width, cam.height) for cam in block.cameras])[block.image_camera]
     # depth of each image's points (median), camera frame z points back: depth = -p_z
-    p = np.einsum("kji,kj->ki", block.R[block.obs_image], block.X[block.obs_point] - block.C[block.obs_image])
+    pz = _camera_z(block)
     depth = np.full(n, np.nan)
     order = np.argsort(block.obs_image, kind="stable")
     split = np.searchsorted(block.obs_image[order], np.arange(n + 1))
     for j in range(n):
-        z = -p[order[split[j] : split[j + 1]], 2]
+        z = -pz[order[split[j] : split[j + 1]]]
         if z.size:
             depth[j] = np.median(z)
     names = [str(s) for s in block.image_ids]
@@ -70,4 +70,14 @@ def flight_geometry(block: Block) -> dict:
         log.warning("image base %.1f px from the block geometry is implausible; clipped to [%.0f, %.0f]", base, lo, hi)
         base = float(np.clip(base, lo, hi))
     out["base_px"] = base
+    return out
+
+
+def _camera_z(block: Block, chunk: int = 1 << 16) -> np.ndarray:
+    """z of every observed point in its image's camera frame (k,), in pieces of ``chunk`` observations: the
+    gathered rotations of the whole block were 180 MB of fresh pages at 2.5 million observations."""
+    out = np.empty(block.n_obs)
+    for c0 in range(0, block.n_obs, chunk):
+        oi, op = block.obs_image[c0 : c0 + chunk], block.obs_point[c0 : c0 + chunk]
+        out[c0 : c0 + chunk] = np.einsum("kji,kj->ki", block.R[oi], block.X[op] - block.C[oi])[:, 2]
     return out

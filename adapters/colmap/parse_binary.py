@@ -159,6 +159,7 @@ def _parse_binary(folder: Path, with_rigs: bool) -> _Parsed:
 
 # One points3D.bin record head: id, X Y Z, R G B, error, track length (then the track, 8 bytes an element).
 _POINT_HEAD = np.dtype([("id", "<u8"), ("xyz", "<f8", (3,)), ("rgb", "u1", (3,)), ("error", "<f8"), ("n", "<u8")])
+_RECORDS_PER_PIECE = 1 << 16
 
 
 def _point_heads(f: _Bin, n_pts: int) -> np.ndarray:
@@ -192,16 +193,26 @@ def _parse_points(f: _Bin, m: _Parsed) -> None:
     f.done()
     end = np.append(starts[1:], f.off)
     lengths = (end - starts - hs) // 8
-    # the records are heads and tracks in turn: a byte mask splits them into two contiguous arrays
-    body = np.frombuffer(f.data, np.uint8)[int(starts[0]) if len(starts) else f.off : f.off]
-    seg = np.column_stack([np.full(len(starts), hs), 8 * lengths]).ravel()
-    is_track = np.repeat(np.tile([False, True], len(starts)), seg)
-    heads = body[~is_track].view(_POINT_HEAD)
+    # The records are heads and tracks in turn: a byte mask splits them into two contiguous arrays, in
+    # pieces of records (the mask of the whole file was 51 MB of fresh pages at 12 800 images).
+    data = np.frombuffer(f.data, np.uint8)
+    n = len(starts)
+    heads = np.empty(n, _POINT_HEAD)
+    tr = np.empty((int(lengths.sum()), 2), np.int64)  # (image_id, point2D_idx) per element
+    t0 = 0
+    for c0 in range(0, n, _RECORDS_PER_PIECE):
+        c1 = min(n, c0 + _RECORDS_PER_PIECE)
+        body = data[int(starts[c0]) : int(end[c1 - 1])]
+        seg = np.column_stack([np.full(c1 - c0, hs), 8 * lengths[c0:c1]]).ravel()
+        is_track = np.repeat(np.tile([False, True], c1 - c0), seg)
+        heads[c0:c1] = body[~is_track].view(_POINT_HEAD)
+        t = body[is_track].view("<u4").reshape(-1, 2)
+        tr[t0 : t0 + len(t)] = t
+        t0 += len(t)
     ids = heads["id"].astype(np.uint64)
     xyz = heads["xyz"].astype(float).reshape(-1, 3)
     bad = np.flatnonzero(~np.isfinite(xyz).all(axis=1))
     if bad.size:
         raise _err(f"point3D {ids[bad[0]]}: NaN or inf in the coordinates", f.path)
-    tr = body[is_track].view("<u4").reshape(-1, 2).astype(np.int64)  # (image_id, point2D_idx) per element
     m.p_ids, m.p_lines, m.p_len, m.p_track = ids, None, lengths, tr
     m.p_xyz, m.p_rgb = xyz, heads["rgb"].astype(np.uint8).reshape(-1, 3)
