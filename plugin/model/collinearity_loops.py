@@ -22,6 +22,7 @@ __all__ = ["camera_polynomials", "weighted_residuals", "weighted_rows"]
 
 @jit
 def _loop(R, C, X, oi, op, oc, cam, poly, deg, base, obs_xy, w, Cx, Cy, io, eo, jac, o0, o1, r, A, B, jx, jy):
+    # Cx, Cy: (column starts, monomial rows, coefficients) of the AP basis, column by column
     mono = np.empty(poly.shape[2])
     xp = np.empty(max(deg.max() + 1, 1) if deg.shape[0] else 1)
     yp = np.empty_like(xp)
@@ -83,17 +84,18 @@ def _loop(R, C, X, oi, op, oc, cam, poly, deg, base, obs_xy, w, Cx, Cy, io, eo, 
         if io:
             jx[o, 0], jx[o, 1] = dcx * w0, w0
             jy[o, 0], jy[o, 1] = dcy * w1, w1
-        if dq >= 0:
-            nm = (dq + 1) * (dq + 1)
-            for c_ in range(Cx.shape[1]):
+        if dq >= 0:  # the nonzero coefficients only, in the dense sum's order: the same bits
+            xs, xr, xv = Cx
+            for c_ in range(len(xs) - 1):
                 s = 0.0
-                for e in range(nm):
-                    s += mono[e] * Cx[e, c_]
+                for t in range(xs[c_], xs[c_ + 1]):
+                    s += mono[xr[t]] * xv[t]
                 jx[o, ja + c_] = s * w0
-            for c_ in range(Cy.shape[1]):
+            ys, yr, yv = Cy
+            for c_ in range(len(ys) - 1):
                 s = 0.0
-                for e in range(nm):
-                    s += mono[e] * Cy[e, c_]
+                for t in range(ys[c_], ys[c_ + 1]):
+                    s += mono[yr[t]] * yv[t]
                 jy[o, ja + c_] = s * w1
 
 
@@ -128,12 +130,23 @@ def _run(block, w_obs, jac, eo=False, io=False, Cx=None, Cy=None, wx=0, wy=0, em
     A = empty((k, 2, 6)) if jac and eo else np.empty((1, 2, 6))
     B = empty((k, 2, 3)) if jac else np.empty((1, 2, 3))
     jx, jy = (empty((k, wx)), empty((k, wy))) if jac else (np.empty((1, 0)), np.empty((1, 0)))
-    Cx = np.zeros((1, 0)) if Cx is None else np.ascontiguousarray(Cx, float)
-    Cy = np.zeros((1, 0)) if Cy is None else np.ascontiguousarray(Cy, float)
+    Cx, Cy = _columns(Cx), _columns(Cy)
     args = (block.R, block.C, block.X, block.obs_image, block.obs_point, block.obs_camera, cam, poly, deg, base)
     args += (block.obs_xy, np.ascontiguousarray(w_obs, float), Cx, Cy, io, eo, jac)
     each_range(lambda o0, o1: _loop(*args, o0, o1, r, A, B, jx, jy), even_ranges(k, workers()))
     return r, (A if jac and eo else None), B, jx, jy
+
+
+def _columns(M: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The AP coefficient matrix M (D, w) column by column: (starts (w + 1,), monomial rows, values) of its
+    nonzeros, rows ascending within a column (Grün's basis rows are one to nine monomials of 25: 84 products
+    per image row instead of 600)."""
+    if M is None:
+        return np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    M = np.asarray(M, float)
+    col, row = np.nonzero(M.T)  # by column of M, then its rows ascending
+    starts = np.concatenate([[0], np.cumsum(np.bincount(col, minlength=M.shape[1]))]).astype(np.int64)
+    return starts, row.astype(np.int64), np.ascontiguousarray(M[row, col], dtype=float)
 
 
 def weighted_residuals(block, w_obs: np.ndarray) -> np.ndarray:
