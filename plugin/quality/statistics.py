@@ -56,24 +56,26 @@ def _ap_indices(res: AdjustmentResult):
 
 
 def _ap_point_correlations(res: AdjustmentResult, rows: list[int]):
-    """|ρ| between the APs ``rows`` and every free point coordinate: (n_rows, n_pt, 3), or None.
+    """The largest |ρ| between each AP of ``rows`` and a free point coordinate: (|ρ| (n_rows,), its point
+    (n_rows,), its axis 0-2 (n_rows,)), or None (no point coordinates: None too).
 
     Q_bp = −(Qcc W V⁻¹)_bp, the off-diagonal block of the inverse with the points eliminated.
     """
     prec = res.precision
-    if prec is None or not prec.complete or not rows or res.sigma0 <= 0:
+    if prec is None or not prec.complete or not rows or res.sigma0 <= 0 or not res.block.n_points:
         return None
     qbp = prec.point_cross_cofactors(rows)
     qpp = np.diagonal(prec.point_cov, axis1=1, axis2=2) / res.sigma0**2
     qbb = prec.Qcc.diagonal()[rows]
     off = qpp <= 0  # constant coordinates
-    out = np.empty_like(qbp)
+    best, where = np.zeros(len(rows)), np.zeros(len(rows), np.int64)
     with np.errstate(divide="ignore", invalid="ignore"):
         for n, q in enumerate(qbp):  # one AP at a time: temporaries of one point array, not of all
             rho = np.abs(q) / np.sqrt(qbb[n] * qpp)
             rho[off] = 0.0
-            out[n] = rho
-    return out
+            where[n] = int(np.argmax(rho))
+            best[n] = rho.flat[where[n]]
+    return best, where // 3, where % 3
 
 
 def ap_correlations(res: AdjustmentResult) -> dict[int, tuple[float, str]]:
@@ -93,10 +95,10 @@ def ap_correlations(res: AdjustmentResult) -> dict[int, tuple[float, str]]:
         rho[i] = 0.0
         k = int(np.argmax(np.abs(rho)))
         best = (float(abs(rho[k])), res.layout.names[k])
-        if rho_pts is not None and rho_pts[n].size:
-            p, a = np.unravel_index(int(np.argmax(rho_pts[n])), rho_pts[n].shape)
-            if rho_pts[n, p, a] > best[0]:
-                best = (float(rho_pts[n, p, a]), f"{res.block.point_ids[p]}:{'XYZ'[a]}")
+        if rho_pts is not None:
+            r_max, p, a = rho_pts[0][n], int(rho_pts[1][n]), int(rho_pts[2][n])
+            if r_max > best[0]:
+                best = (float(r_max), f"{res.block.point_ids[p]}:{'XYZ'[a]}")
         out[i] = best
     return out
 
