@@ -71,3 +71,4 @@ def test_owners_empty_the_pool(block):
     vc = estimate_variance_components(block)
     st = vc.result.precision.normal.blocks.st
     assert "pool" not in st.cache or st.pool.nbytes == 0
+    assert "scratch" not in st.cache  # the reduced system's and the redundancy shares' scratch buffer

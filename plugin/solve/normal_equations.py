@@ -253,7 +253,8 @@ class BlockNormalEquations:
 
         Point by point over the points of ``obs`` and ``pts``: Y_p = W_p V_p⁻¹ lives on the rows of the
         point's images and the camera-wide rows only, and so does u = a_c − Y_p bᵀ of each of its
-        observations; the one dense array is Z (N, 2 len(obs) + 3 len(pts)), the solve's right-hand side.
+        observations; the one dense array is Z (N, 2 len(obs) + 3 len(pts)), the solve's right-hand side (in the
+        structure's scratch buffer).
         """
         bs = self.blocks
         st = bs.st
@@ -267,7 +268,8 @@ class BlockNormalEquations:
         obs_last = np.searchsorted(op[obs][obs_by_point], need, side="right")
         pt_pos = {int(p): j for j, p in enumerate(pts)}
         cam_rows = bs.camera_rows(obs) if g else None  # (o, 2, g)
-        Z = np.zeros((N, 2 * len(obs) + 3 * len(pts)))
+        Z = bs._buffer((N, 2 * len(obs) + 3 * len(pts)))  # the structure's scratch: 369 MB at 12 800 images
+        Z.fill(0.0)
         parts = []
         for q, p in enumerate(need):
             po = st.pt_order[st.pt_starts[p] : st.pt_starts[p + 1]]  # the point's observations
@@ -471,9 +473,11 @@ class Workspace:
             self.last = None
 
     def close(self) -> None:
-        """Empty the structure's pool of released arrays (``orthoap.solve.pool``): no more builds follow."""
+        """Empty the structure's pool of released arrays (``orthoap.solve.pool``) and its scratch buffer: no
+        more builds follow (a later call allocates afresh)."""
         if self.structure is not None:
             self.structure.cache.pop("pool", None)
+            self.structure.cache.pop("scratch", None)
 
 
 def build_normal_equations(
