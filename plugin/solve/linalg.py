@@ -495,6 +495,20 @@ class SchurStructure:
             self.cache["pool"] = ArrayPool()
         return self.cache["pool"]
 
+    def scratch(self, shape: tuple) -> np.ndarray:
+        """A scratch array of ``shape`` (contents undefined), re-used between states of this graph: the
+        reduced system's V⁻¹ [g_p | W_g] pieces and the redundancy shares' right-hand side."""
+        size = int(np.prod(shape))
+        buf = self.cache.get("scratch")
+        if buf is None or buf.size < size:
+            buf = self.cache["scratch"] = np.empty(size)
+        return buf[:size].reshape(shape)
+
+    def drop_buffers(self) -> None:
+        """Free the pool and the scratch array (a later build or call allocates afresh)."""
+        self.cache.pop("pool", None)
+        self.cache.pop("scratch", None)
+
     def matches(self, obs_image, obs_point, n_img, n_pt, n_glob, eo) -> bool:
         return (
             self.obs_image is obs_image
@@ -856,7 +870,7 @@ class BlockSchur:
         for c0 in range(0, max(g, 1), step):
             c1 = min(g, c0 + step)
             lead = 1 if c0 == 0 else 0  # V⁻¹ gp rides along with the first piece
-            Z = self._buffer((m, 3, lead + c1 - c0))
+            Z = st.scratch((m, 3, lead + c1 - c0))
             if lead:
                 np.matmul(Vinv, self.gp[:, :, None], out=Z[:, :, :1])
             if c1 > c0:
@@ -874,14 +888,6 @@ class BlockSchur:
         src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
         return S, np.concatenate([rhs_e.ravel(), rhs_g])
-
-    def _buffer(self, shape: tuple) -> np.ndarray:
-        """A scratch array of ``shape`` (contents undefined), re-used between states of one structure."""
-        size = int(np.prod(shape))
-        buf = self.st.cache.get("scratch")
-        if buf is None or buf.size < size:
-            buf = self.st.cache["scratch"] = np.empty(size)
-        return buf[:size].reshape(shape)
 
     def back(self, dc: np.ndarray, Vinv: np.ndarray) -> np.ndarray:
         """Point steps dp (m, 3) = V_λ⁻¹ (gp − Wᵀ dc)."""

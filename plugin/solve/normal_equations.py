@@ -268,7 +268,7 @@ class BlockNormalEquations:
         obs_last = np.searchsorted(op[obs][obs_by_point], need, side="right")
         pt_pos = {int(p): j for j, p in enumerate(pts)}
         cam_rows = bs.camera_rows(obs) if g else None  # (o, 2, g)
-        Z = bs._buffer((N, 2 * len(obs) + 3 * len(pts)))  # the structure's scratch: 369 MB at 12 800 images
+        Z = st.scratch((N, 2 * len(obs) + 3 * len(pts)))  # 369 MB at 12 800 images: not fresh in every round
         Z.fill(0.0)
         parts = []
         for q, p in enumerate(need):
@@ -476,8 +476,7 @@ class Workspace:
         """Empty the structure's pool of released arrays (``orthoap.solve.pool``) and its scratch buffer: no
         more builds follow (a later call allocates afresh)."""
         if self.structure is not None:
-            self.structure.cache.pop("pool", None)
-            self.structure.cache.pop("scratch", None)
+            self.structure.drop_buffers()
 
 
 def build_normal_equations(
