@@ -239,12 +239,12 @@ def _full_round_vce(block, rounds: int = 12) -> dict:
     return {g: float(np.median(v)) for g, v in s.items()}
 
 
-def test_one_step_rounds_reach_the_fixed_point_of_full_rounds(drone):
-    """One-step re-weighting rounds end where full re-adjustments end: σ̂ within a tenth of σ(σ̂)."""
+def test_linearised_rounds_reach_the_fixed_point_of_full_rounds(drone):
+    """Re-weighting rounds on one linearisation end where full re-adjustments end: σ̂ within a tenth of σ(σ̂)."""
     *_, block = drone
     vc = estimate_variance_components(block)
     assert vc.converged and vc.result.success and vc.result.cofactors is not None
-    assert any(r["iterations"] == 1 for r in vc.rounds[1:-1]), vc.rounds  # one-step rounds were taken
+    assert any(r.get("linearised") for r in vc.rounds[1:-1]), vc.rounds  # linearised rounds were taken
     ref = _full_round_vce(block)
     for g in vc.groups:
         if g["estimated"]:
@@ -270,3 +270,42 @@ def test_gauss_newton_step_equals_a_re_adjustment_from_a_solution(drone):
     assert moved.max() > 0.1  # the re-weighting moves the points: the comparison below is not trivial
     assert np.max(np.abs(step.result.block.X - full.block.X)[free] / sig[free]) < 0.05
     assert step.result.sigma0 == pytest.approx(full.sigma0, rel=1e-4)
+
+
+def test_reweighting_model_equals_a_gauss_newton_step(drone):
+    """The light rows' linear model at a solution, re-weighted (tie scale 1.6 here), against one undamped
+    Gauss-Newton step at the same weights with its own normal equations: the same redundancy shares, the
+    same Σ (v/σ)² to the step's nonlinearity, and the same state to 1e-4 σ of the points."""
+    from dataclasses import replace
+
+    from orthoap.quality import vce as V
+    from orthoap.solve.adjustment import AdjustOptions, gauss_newton_step
+    from orthoap.solve.normal_equations import Workspace
+
+    *_, block = drone
+    masks = V.group_masks(block)
+    aopt = AdjustOptions()
+    ws = Workspace()
+    res = adjust(block, replace(aopt, covariance=False, step_sigma_tol=0.0, ftol=0.0, step_tol=0.0), ws)
+    res, est, _, model = V._round_estimates(res, masks, aopt, ws)
+    assert model is not None
+    f = V._factors(V.VCEOptions(), est)
+    assert abs(f["tie points"] - 1.0) > 0.3 and abs(f["control plan"] - 1.0) > 0.3  # a real re-weighting
+    current = V._rescale(res.block.replace(obs_xy=block.obs_xy, control_xyz=block.control_xyz), masks, f)
+    lin = model.estimates(current)
+    step = gauss_newton_step(current, replace(aopt, covariance=False))
+    ref, _ = V.light_group_estimates(step.result, masks, step.normal, step.Vinv, step.solve)
+    assert set(lin) == set(ref)
+    for g in ref:
+        assert lin[g][2] == ref[g][2]
+        assert lin[g][1] == pytest.approx(ref[g][1], rel=1e-8), g
+        assert lin[g][0] == pytest.approx(ref[g][0], rel=1e-3), g
+        assert abs(lin[g][0] - est[g][0]) > 10 * abs(lin[g][0] - ref[g][0]), g  # the re-weighting moved it
+    start = model.start(current)
+    full = adjust(current, replace(aopt, step_sigma_tol=0.0, ftol=0.0, step_tol=0.0))
+    sig = np.sqrt(np.einsum("pii->pi", full.point_cov))
+    free = sig > 0
+    moved = np.abs(res.block.X - full.block.X)[free] / sig[free]
+    assert moved.max() > 0.3  # the step is not trivial
+    assert np.max(np.abs(start.X - step.result.block.X)[free] / sig[free]) < 1e-4
+    assert np.allclose(start.C, step.result.block.C, atol=1e-4 * np.abs(full.block.C - res.block.C).max())

@@ -134,16 +134,13 @@ def test_first_round_is_slim_when_not_last(adjusted):
         assert np.all(np.isfinite(vc.first.point_cov[cp]))
 
 
-@pytest.mark.parametrize("cameras", [1, 2])
-def test_few_cofactors_of_the_blocks_equal_the_dense_form(monkeypatch, cameras):
-    """h = b V⁻¹ bᵀ + uᵀ M u and Q_pp = V⁻¹ + Y_pᵀ M Y_p hold for any symmetric M in place of Qcc: the
-    block form (point by point, on each point's rows) against the generic form's dense design rows."""
+def _two_forms(monkeypatch, cameras):
+    """A small block's block-structured and generic normal equations (several cameras: camera-wide columns)."""
     from dataclasses import replace
 
     import orthoap.solve.normal_equations as neq
     from orthoap import SimulationSpec, simulate_block
     from orthoap.solve.adjustment import _prepare
-    from orthoap.solve.linalg import inv3
 
     sim = simulate_block(SimulationSpec(strips=2, photos=5, grid="dense", points_per_image=25, tilt_deg=2.0, seed=4))
     b = with_ap_set(sim.block, "ebner12")
@@ -157,6 +154,17 @@ def test_few_cofactors_of_the_blocks_equal_the_dense_form(monkeypatch, cameras):
     assert isinstance(block_ne, neq.BlockNormalEquations)
     monkeypatch.setattr(neq, "structured", lambda *a: False)
     generic = neq.build_normal_equations(blk, lay, w)
+    return blk, lay, block_ne, generic
+
+
+@pytest.mark.parametrize("cameras", [1, 2])
+def test_light_cofactors_of_the_blocks_equal_the_dense_form(monkeypatch, cameras):
+    """H = Zᵀ M Z + the point-local terms holds for any symmetric M in place of Qcc: the block form (point by
+    point, on each point's rows) against the generic form's dense design rows, H whole (cross terms too)."""
+    from orthoap.solve.linalg import inv3
+
+    blk, lay, block_ne, generic = _two_forms(monkeypatch, cameras)
+    rng = np.random.default_rng(4)
     Vinv = inv3(block_ne.V)
     M = rng.normal(size=(lay.n, lay.n))
     M = M @ M.T / lay.n
@@ -166,10 +174,48 @@ def test_few_cofactors_of_the_blocks_equal_the_dense_form(monkeypatch, cameras):
 
     pts = np.array([3, 17, 40, blk.n_points - 1])
     obs = np.flatnonzero(np.isin(blk.obs_point, pts[:3]))[::2]  # some observations of three of them
-    h, Qpp = block_ne.few_cofactors(Vinv, qdot, obs, pts)
-    h_ref, Qpp_ref = generic.few_cofactors(inv3(generic.V), qdot, obs, pts)
-    np.testing.assert_allclose(h, h_ref, rtol=1e-10, atol=1e-12 * np.abs(h_ref).max())
-    np.testing.assert_allclose(Qpp, Qpp_ref, rtol=1e-10, atol=1e-12 * np.abs(Qpp_ref).max())
+    lc = block_ne.light_cofactors(Vinv, qdot, obs, pts)
+    ref = generic.light_cofactors(inv3(generic.V), qdot, obs, pts)
+    assert lc.H.shape == (2 * len(obs) + 3 * len(pts),) * 2
+    np.testing.assert_allclose(lc.H, ref.H, rtol=1e-10, atol=1e-12 * np.abs(ref.H).max())
+    np.testing.assert_allclose(lc.QZ, ref.QZ, rtol=1e-10, atol=1e-12 * np.abs(ref.QZ).max())
+    h, Qpp = lc.few()
     bb = block_ne.blocks.B[obs]
     bvb = np.einsum("oac,oac->oa", np.matmul(bb, Vinv[blk.obs_point[obs]]), bb)
     assert np.abs(h - bvb).max() > 1e-6 * np.abs(h).max()  # the camera-side term is not negligible here
+    k2 = 2 * len(obs)
+    assert np.abs(lc.H[:k2, k2:]).max() > 1e-6 * np.abs(lc.H).max()  # nor are the cross terms
+
+
+def test_light_cofactors_equal_the_dense_inverse(monkeypatch):
+    """H = L N⁻¹ Lᵀ against the textbook: N assembled dense from U, W, V and inverted whole; the step of
+    −Lᵀ y against N⁻¹ applied to the same right-hand side."""
+    import scipy.sparse as sp
+
+    from orthoap.solve.light_rows import light_step
+    from orthoap.solve.linalg import inv3
+
+    blk, lay, block_ne, generic = _two_forms(monkeypatch, 1)
+    m = blk.n_points
+    V = sp.block_diag(list(generic.V)).toarray()
+    W = generic.W.toarray()
+    N = np.block([[generic.U.toarray(), W], [W.T, V]])
+    Ninv = np.linalg.inv(N)
+    n = lay.n
+    Qcc = Ninv[:n, :n]
+    pts = np.array([5, 22, m - 2])
+    obs = np.flatnonzero(np.isin(blk.obs_point, pts))
+    rows = np.stack([2 * obs, 2 * obs + 1], axis=1).ravel()
+    L = np.vstack(
+        [
+            np.hstack([generic.Jc[rows].toarray(), generic.Jp[rows].toarray()]),
+            np.hstack([np.zeros((3 * len(pts), n)), np.eye(3 * m)[(3 * pts[:, None] + np.arange(3)).ravel()]]),
+        ]
+    )
+    lc = block_ne.light_cofactors(inv3(block_ne.V), lambda z: Qcc @ z, obs, pts)
+    ref = L @ Ninv @ L.T
+    np.testing.assert_allclose(lc.H, ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
+    y = np.random.default_rng(1).normal(size=len(ref))
+    dc, dp = light_step(lc, y, block_ne.back, inv3(block_ne.V), m)
+    x = Ninv @ (-L.T @ y)
+    np.testing.assert_allclose(np.concatenate([dc, dp.ravel()]), x, rtol=1e-7, atol=1e-9 * np.abs(x).max())

@@ -37,6 +37,7 @@ from ..solve.linalg import inv3
 from ..solve.normal_equations import NormalEquations, Workspace, build_normal_equations, observation_weights
 from ..solve.precision import Precision
 from .statistics import redundancy_numbers
+from .vce_linear import ReweightingModel, reweighting_model
 from .vce_options import VCEOptions
 
 __all__ = [
@@ -190,38 +191,24 @@ def light_group_estimates(
     and the cofactors Q_pp (n_ctl, 3, 3) of the control points.
 
     The small groups' redundancy shares (the control marks, the control coordinates) come from
-    ``NormalEquations.few_cofactors`` (one multi-column solve); the tie points' share is the rest
-    of the total redundancy (Σ r = r exactly for a block of full rank). Only without priors (their
+    their cofactors (``NormalEquations.light_cofactors``, one multi-column solve); the tie points' share is
+    the rest of the total redundancy (Σ r = r exactly for a block of full rank). Only without priors (their
     shares need every image's cofactors: ``group_estimates`` then). ``normal``: the normal equations
     at the solution, ``Vinv`` their V⁻¹, ``qdot(Z)`` = Qcc Z.
     """
-    blk = res.block
-    if normal is None or blk.prior_image.size or "tie points" not in masks:
+    model, qpp = _light_model(res, masks, normal, Vinv, qdot)
+    return (None, None) if model is None else (_in_order(model.estimates(res.block), masks), qpp)
+
+
+def _light_model(res: AdjustmentResult, masks: dict, normal: NormalEquations | None, Vinv: np.ndarray, qdot):
+    """(``vce_linear.reweighting_model`` at ``res``, Q_pp), or (None, None) where the light estimates do not apply."""
+    if normal is None or res.block.prior_image.size or "tie points" not in masks:
         return None, None
-    marks = np.flatnonzero(masks["control marks"]) if "control marks" in masks else np.zeros(0, np.int64)
-    cp = blk.control_point
-    h, Qpp = normal.few_cofactors(Vinv, qdot, marks, cp)
-    nv = res.residuals / blk.obs_sigma
-    out = {}
-    r_rest = float(res.redundancy)
-    if marks.size:
-        r_marks = float(np.sum(1.0 - h))
-        m = masks["control marks"]
-        out["control marks"] = (float(np.sum(nv[m] ** 2)), r_marks, int(2 * m.sum()))
-        r_rest -= r_marks
-    if cp.size:
-        s = blk.control_sigma
-        p = np.where(np.isfinite(s) & (s > 0), (res.sigma_ref / np.where(s > 0, s, 1.0)) ** 2, 0.0)
-        rc = np.where(p > 0, 1.0 - p * np.diagonal(Qpp, axis1=1, axis2=2), 0.0)
-        r_rest -= float(np.sum(rc))
-        vc = (blk.X[cp] - blk.control_xyz) / np.where(s > 0, s, 1.0)
-        for g in CONTROL_GROUPS:
-            if g in masks:
-                m = masks[g]
-                out[g] = (float(np.sum(vc[m] ** 2)), float(np.sum(rc[m])), int(m.sum()))
-    m = masks["tie points"]
-    out["tie points"] = (float(np.sum(nv[m] ** 2)), r_rest, int(2 * m.sum()))
-    return {g: out[g] for g in masks if g in out}, Qpp
+    return reweighting_model(res, masks, normal, Vinv, qdot)
+
+
+def _in_order(est: dict, masks: dict) -> dict:
+    return {g: est[g] for g in masks if g in est}
 
 
 def _with_control_covariance(res: AdjustmentResult, qpp: np.ndarray) -> AdjustmentResult:
@@ -284,8 +271,8 @@ def _median_sigma(block: Block, masks: dict, group: str) -> float:
 
 
 def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws: Workspace):
-    """(res, the group estimates of one round, the control points' cofactors or None), light
-    (``light_group_estimates``) where it applies, else from the full covariance (then in ``res``).
+    """(res, the group estimates of one round, the control points' cofactors or None, the re-weighting
+    model or None), light (``vce_linear``) where it applies, else from the full covariance (then in ``res``).
 
     Without covariance in ``res`` the normal equations at the solution are built and the reduced
     matrix factorised (no inverse); ``res`` comes back with them (``covariance`` re-uses them).
@@ -293,7 +280,7 @@ def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws
     """
     if res.block.prior_image.size:
         res = covariance(res, aopt)
-        return res, group_estimates(res, masks), None
+        return res, group_estimates(res, masks), None, None
     normal = res.precision.normal if res.precision is not None else None  # one step back (REUSE_STEP_SIGMA)
     if normal is None:
         normal = build_normal_equations(res.block, res.layout, observation_weights(res.block, res.sigma_ref), ws)
@@ -302,14 +289,14 @@ def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws
     res = replace(res, precision=Precision(res.layout, res.sigma0, normal, Vinv=Vinv, point_ids=res.block.point_ids))
     if not res.layout.n:
         res = covariance(res, aopt)
-        return res, group_estimates(res, masks), None
+        return res, group_estimates(res, masks), None, None
     S, _ = normal.reduced(0.0, normal.vinv(0.0))
     f = normal.factor(S, aopt.solver)
-    est, qpp = light_group_estimates(res, masks, normal, Vinv, f.solve)
-    if est is None:
+    model, qpp = _light_model(res, masks, normal, Vinv, f.solve)
+    if model is None:
         res = covariance(res, aopt)
-        return res, group_estimates(res, masks), None
-    return res, est, qpp
+        return res, group_estimates(res, masks), None, None
+    return res, _in_order(model.estimates(res.block), masks), qpp, model
 
 
 def _factors(opt: VCEOptions, est: dict) -> dict:
@@ -342,6 +329,15 @@ def _one_step_round(current: Block, masks: dict, aopt: AdjustOptions, ws: Worksp
     return None if est is None else (res, est, qpp)
 
 
+def _leave(model: ReweightingModel, current: Block) -> Block:
+    """``current`` moved to the linear model's solution at its weights; the model's normal equations go to
+    the pool (nothing reads them after this)."""
+    out = model.start(current)
+    model.normal.release()
+    model.release()
+    return out
+
+
 def estimate_variance_components(
     block: Block, adjust_options: AdjustOptions | None = None, options: VCEOptions | None = None
 ) -> VarianceComponents:
@@ -364,11 +360,15 @@ def estimate_variance_components(
     ws = Workspace()
     current = block
     one_step = None  # the previous round's (res, est, qpp) when it was a one-step round
-    polish = False  # the factors settled after a one-step round: this round is expected to be the last
+    model = None  # the re-weighting model of the last full round while the rounds are linearised (vce_linear)
+    polish = False  # the factors settled after a one-step or linearised round: this round is expected to be the last
     for k in range(1, opt.max_rounds + 1):
         final = k == opt.max_rounds
-        full = one_step is None or final  # a converged (or stopped) adjustment, not one step
-        if not full:
+        linear = model is not None and not final
+        full = not linear and (one_step is None or final)  # a converged (or stopped) adjustment
+        if linear:  # the round-1 solution's linear model at this round's weights: no rebuild
+            est = _in_order(model.estimates(current), masks)
+        elif not full:
             res, est, qpp = one_step
         elif polish or final:  # expected to be the last round: its covariance straight away
             res, qpp = adjust(current, aopt, ws), None
@@ -376,7 +376,7 @@ def estimate_variance_components(
         else:
             # the covariance of the whole block only for the round that turns out to be the last
             res = adjust(current, replace(aopt, covariance=False), ws)
-            res, est, qpp = _round_estimates(res, masks, aopt, ws)
+            res, est, qpp, model = _round_estimates(res, masks, aopt, ws)
         settled = _settled(opt, est)
         if full and (settled or final) and res.cofactors is None:
             res = covariance(res, aopt)
@@ -384,11 +384,16 @@ def estimate_variance_components(
         if first is None:  # the control-fit test reads the first round's control-point covariances
             first = res if res.cofactors is not None or qpp is None else _with_control_covariance(res, qpp)
         factors = _factors(opt, est)
-        rounds.append({"round": k, "iterations": res.iterations, "success": res.success, "factors": dict(factors)})
+        iterations = 0 if linear else res.iterations
+        rounds.append(
+            {"round": k, "iterations": iterations, "success": True if linear else res.success, "factors": dict(factors)}
+        )
+        if linear:
+            rounds[-1]["linearised"] = True
         log.info(
-            "variance components, round %d (%d iterations): %s",
+            "variance components, round %d (%s): %s",
             k,
-            res.iterations,
+            "linearised at the last solution" if linear else f"{res.iterations} iterations",
             ", ".join(f"{g} σ̂/σ {f:.3g}" for g, f in factors.items()),
         )
         settled = _settled(opt, est)
@@ -396,13 +401,21 @@ def estimate_variance_components(
             converged = settled
             break
         one_step, polish = None, settled
-        if settled:  # settled after a one-step round: a full adjustment at these weights (the next round)
-            current = res.block
+        if settled:  # settled after a one-step or linearised round: a full adjustment at these weights (next round)
+            current = res.block if model is None else _leave(model, current)
+            model = None
             continue
-        # re-weight and start from this solution; the input's σ stay with ``first``
-        current = _rescale(res.block, masks, factors).replace(
-            obs_xy=block.obs_xy, control_xyz=block.control_xyz, prior_xyz=block.prior_xyz
+        # re-weight; the input's σ stay with ``first``
+        state = (
+            current
+            if linear
+            else res.block.replace(obs_xy=block.obs_xy, control_xyz=block.control_xyz, prior_xyz=block.prior_xyz)
         )
+        current = _rescale(state, masks, factors)
+        if model is not None:  # the state stays the model's; the step is taken when the rounds leave it
+            if k + 1 == opt.max_rounds:
+                current, model = _leave(model, current), None
+            continue
         res = replace(res, precision=None)  # this round's normal equations go before the next round's are built
         if k + 1 < opt.max_rounds:
             one_step = _one_step_round(current, masks, aopt, ws)

@@ -53,6 +53,7 @@ __all__ = [
     "covariance",
     "gauss_newton_step",
     "linearise",
+    "stepped",
     "TERMINATION_MESSAGES",
 ]
 
@@ -293,6 +294,12 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
     if workspace is None:
         ws.close()
     return _result(block, state, opt, layout, status, it, sigma0, sigma_ref, n_obs, n_unk, precision, history, t0, v)
+
+
+def stepped(block: Block, layout: Layout, dc: np.ndarray, dp: np.ndarray) -> Block:
+    """The state after the step (dc over ``layout``'s unknowns, dp (m, 3) the points), applied as an iteration
+    applies it."""
+    return _apply(block, layout, dc, dp)
 
 
 def _prepare(block: Block, opt: AdjustOptions) -> tuple[Block, Layout, float, Weights]:

@@ -889,10 +889,10 @@ class BlockSchur:
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
         return S, np.concatenate([rhs_e.ravel(), rhs_g])
 
-    def back(self, dc: np.ndarray, Vinv: np.ndarray) -> np.ndarray:
-        """Point steps dp (m, 3) = V_λ⁻¹ (gp − Wᵀ dc)."""
+    def back(self, dc: np.ndarray, Vinv: np.ndarray, gp: np.ndarray | None = None) -> np.ndarray:
+        """Point steps dp (m, 3) = V_λ⁻¹ (gp − Wᵀ dc); ``gp`` the normal equations' own unless given."""
         st = self.st
-        t = self.gp.copy()
+        t = (self.gp if gp is None else gp).copy()
         n, g = (st.n_img if st.eo else 0), st.n_glob
         if n:
             dce = dc[: 6 * n].reshape(n, 6, 1)

@@ -14,7 +14,7 @@ scaled by σ_ref / σ):
 
 Both answer ``vinv(λ)``, ``reduced(λ, V⁻¹)`` (S = U + λ diag U − W V_λ⁻¹ Wᵀ and its
 right-hand side), ``back``, ``factor``, ``rank_check``, ``point_cofactors``,
-``observation_cofactors`` and ``few_cofactors``; ``damped_step`` and
+``observation_cofactors`` and ``light_cofactors``; ``damped_step`` and
 ``checked_first_step`` are written once over that interface.
 ``build_normal_equations`` makes the right one for a block, with control and
 camera-position priors added as pseudo-observations.
@@ -38,6 +38,7 @@ from ..model.collinearity import (
     weighted_jacobian,
 )
 from .layout import Layout
+from .light_rows import LightCofactors, light_rows, local_cofactors
 from .linalg import BlockSchur, Factor, SchurStructure, factor, point_blocks, rank_check, schur_structure, structured
 
 __all__ = [
@@ -141,33 +142,13 @@ class NormalEquations(Protocol):
     def jc_dot(self, dc: np.ndarray) -> np.ndarray: ...
     def vinv(self, lam: float = 0.0) -> np.ndarray: ...
     def reduced(self, lam: float, Vinv: np.ndarray) -> tuple[sp.spmatrix, np.ndarray]: ...
-    def back(self, dc: np.ndarray, Vinv: np.ndarray) -> np.ndarray: ...
+    def back(self, dc: np.ndarray, Vinv: np.ndarray, gp: np.ndarray | None = None) -> np.ndarray: ...
     def factor(self, S, method: str) -> Factor: ...
     def rank_check(self, S, names: list[str], tol: float, method: str): ...
     def point_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray: ...
     def observation_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray: ...
-    def few_cofactors(self, Vinv: np.ndarray, qdot, obs: np.ndarray, pts: np.ndarray): ...
+    def light_cofactors(self, Vinv: np.ndarray, qdot, obs: np.ndarray, pts: np.ndarray) -> LightCofactors: ...
     def release(self) -> None: ...
-
-
-def _few_cofactors_from(Y, ac, b, Vinv_obs, Vinv_pts, po, pp, qdot):
-    """The shared tail of ``few_cofactors``: h = b V⁻¹ bᵀ + u Qcc uᵀ per row, Q_pp = V⁻¹ + Y_pᵀ Qcc Y_p.
-
-    Y (len(need), N, 3) = W_p V_p⁻¹ of the points needed, ac (o, N, 2) the camera-side design rows
-    of the observations, b (o, 2, 3) their point rows, po / pp the positions of the observations'
-    points and of the asked points in ``need``; ``qdot(Z)`` = Qcc Z.
-    """
-    N = Y.shape[1]
-    U = ac - np.matmul(Y[po], np.swapaxes(b, 1, 2))  # u = a_c − Y_p bᵀ (o, N, 2)
-    Z = np.concatenate([np.swapaxes(U, 0, 1).reshape(N, -1), np.swapaxes(Y[pp], 0, 1).reshape(N, -1)], axis=1)
-    QZ = qdot(Z).reshape(Z.shape) if N and Z.shape[1] else Z
-    k2 = 2 * len(b)
-    qu = np.swapaxes(QZ[:, :k2].reshape(N, len(b), 2), 0, 1)  # (o, N, 2)
-    qy = np.swapaxes(QZ[:, k2:].reshape(N, len(pp), 3), 0, 1)  # (c, N, 3)
-    bvb = np.einsum("oac,oac->oa", np.matmul(b, Vinv_obs), b)  # b V⁻¹ bᵀ per row
-    h = bvb + np.einsum("ona,ona->oa", U, qu)
-    Qpp = Vinv_pts + np.matmul(np.swapaxes(Y[pp], 1, 2), qy)
-    return h, Qpp
 
 
 # ---------------------------------------------------------------- block-structured
@@ -233,8 +214,8 @@ class BlockNormalEquations:
     def reduced(self, lam: float, Vinv: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         return self.blocks.reduced(lam, Vinv)
 
-    def back(self, dc: np.ndarray, Vinv: np.ndarray) -> np.ndarray:
-        return self.blocks.back(dc, Vinv)
+    def back(self, dc: np.ndarray, Vinv: np.ndarray, gp: np.ndarray | None = None) -> np.ndarray:
+        return self.blocks.back(dc, Vinv, gp)
 
     def factor(self, S, method: str) -> Factor:
         return factor(S, method, upper=True, cache=self.blocks.st)
@@ -248,13 +229,14 @@ class BlockNormalEquations:
     def observation_cofactors(self, Vinv: np.ndarray, Q) -> np.ndarray:
         return self.blocks.observation_cofactors(Vinv, Q)
 
-    def few_cofactors(self, Vinv: np.ndarray, qdot, obs: np.ndarray, pts: np.ndarray):
-        """(h = a Qxx aᵀ (len(obs), 2) per image coordinate, Q_pp (len(pts), 3, 3)) from one solve ``qdot``.
+    def light_cofactors(self, Vinv: np.ndarray, qdot, obs: np.ndarray, pts: np.ndarray) -> LightCofactors:
+        """H = L N⁻¹ Lᵀ of the rows of ``obs`` and the coordinates of ``pts`` (``orthoap.solve.light_rows``)
+        from one solve ``qdot`` (qdot(Z) = Qcc Z).
 
         Point by point over the points of ``obs`` and ``pts``: Y_p = W_p V_p⁻¹ lives on the rows of the
         point's images and the camera-wide rows only, and so does u = a_c − Y_p bᵀ of each of its
         observations; the one dense array is Z (N, 2 len(obs) + 3 len(pts)), the solve's right-hand side (in the
-        structure's scratch buffer).
+        structure's scratch buffer), and H takes each point's columns from its rows alone.
         """
         bs = self.blocks
         st = bs.st
@@ -268,7 +250,8 @@ class BlockNormalEquations:
         obs_last = np.searchsorted(op[obs][obs_by_point], need, side="right")
         pt_pos = {int(p): j for j, p in enumerate(pts)}
         cam_rows = bs.camera_rows(obs) if g else None  # (o, 2, g)
-        Z = st.scratch((N, 2 * len(obs) + 3 * len(pts)))  # 369 MB at 12 800 images: not fresh in every round
+        k2 = 2 * len(obs)
+        Z = st.scratch((N, k2 + 3 * len(pts)))  # 369 MB at 12 800 images: not fresh in every round
         Z.fill(0.0)
         parts = []
         for q, p in enumerate(need):
@@ -292,21 +275,20 @@ class BlockNormalEquations:
             if g:
                 U[:, len(rows) - g :] += np.swapaxes(cam_rows[j], 1, 2)
             cols = (2 * j[:, None] + np.arange(2)).ravel()
-            Z[np.ix_(rows, cols)] = np.swapaxes(U, 0, 1).reshape(len(rows), -1)
             c = pt_pos.get(int(p))
-            if c is not None:
-                Z[rows, 2 * len(obs) + 3 * c : 2 * len(obs) + 3 * c + 3] = Y
-            parts.append((rows, j, U, c, Y))
-        QZ = qdot(Z).reshape(Z.shape) if N and Z.shape[1] else Z
-        b = bs.B[obs]
-        h = np.einsum("oac,oac->oa", np.matmul(b, Vinv[op[obs]]), b)  # b V⁻¹ bᵀ per row
-        Qpp = Vinv[pts].copy()
-        for rows, j, U, c, Y in parts:
-            q = QZ[rows]
-            h[j] += np.einsum("jla,lja->ja", U, q[:, 2 * j[:, None] + np.arange(2)])
-            if c is not None:
-                Qpp[c] += Y.T @ q[:, 2 * len(obs) + 3 * c : 2 * len(obs) + 3 * c + 3]
-        return h, Qpp
+            if c is not None:  # a coordinate row e reduces to −Y_p e
+                cols = np.concatenate([cols, k2 + 3 * c + np.arange(3)])
+                Zp = np.concatenate([np.swapaxes(U, 0, 1).reshape(len(rows), -1), -Y], axis=1)
+            else:
+                Zp = np.swapaxes(U, 0, 1).reshape(len(rows), -1)
+            Z[np.ix_(rows, cols)] = Zp
+            parts.append((rows, cols, Zp))
+        QZ = qdot(Z).reshape(Z.shape) if N and Z.shape[1] else Z.copy()
+        point, ell = light_rows(bs.B[obs], op[obs], pts)
+        H = local_cofactors(point, ell, Vinv)
+        for rows, cols, Zp in parts:
+            H[:, cols] += QZ[rows].T @ Zp
+        return LightCofactors(0.5 * (H + H.T), QZ, point, ell, len(obs))
 
     def release(self) -> None:
         """Drop the arrays, the big ones into the structure's pool (``BlockSchur.release``): only for normal
@@ -359,8 +341,9 @@ class SparseNormalEquations:
         S = (U - self.W @ _block_inv_sparse(Vinv) @ self.W.T).tocsc()
         return S, self.gc - self.W @ np.einsum("pab,pb->pa", Vinv, self.gp).ravel()
 
-    def back(self, dc: np.ndarray, Vinv: np.ndarray) -> np.ndarray:
-        return np.einsum("pab,pb->pa", Vinv, self.gp - (self.W.T @ dc).reshape(-1, 3))
+    def back(self, dc: np.ndarray, Vinv: np.ndarray, gp: np.ndarray | None = None) -> np.ndarray:
+        gp = self.gp if gp is None else gp
+        return np.einsum("pab,pb->pa", Vinv, gp - (self.W.T @ dc).reshape(-1, 3))
 
     def factor(self, S, method: str) -> Factor:
         return factor(S, method)
@@ -414,17 +397,25 @@ class SparseNormalEquations:
         out[:, 0, 1] = out[:, 1, 0] = h[:, 2]
         return out
 
-    def few_cofactors(self, Vinv: np.ndarray, qdot, obs: np.ndarray, pts: np.ndarray):
-        """(h = a Qxx aᵀ (len(obs), 2) per image coordinate, Q_pp (len(pts), 3, 3)) from one solve ``qdot``."""
+    def light_cofactors(self, Vinv: np.ndarray, qdot, obs: np.ndarray, pts: np.ndarray) -> LightCofactors:
+        """H = L N⁻¹ Lᵀ of the rows of ``obs`` and the coordinates of ``pts`` from one solve ``qdot``, with
+        dense reduced columns Z = [a_cᵀ − Y_p bᵀ | −Y_p] (``orthoap.solve.light_rows``)."""
         op = self.obs_point
+        obs, pts = np.asarray(obs, np.int64), np.asarray(pts, np.int64)
         need = np.unique(np.concatenate([op[obs], pts]))
         cols = (3 * need[:, None] + _D3).ravel()
         Wn = self.W[:, cols].toarray().reshape(self.n, len(need), 3)  # (N, p, 3)
         Y = np.matmul(np.swapaxes(Wn, 0, 1), Vinv[need])  # W_p V_p⁻¹ (p, N, 3)
         rows = np.stack([2 * obs, 2 * obs + 1], axis=1).ravel()
-        ac = np.swapaxes(self.Jc[rows].toarray().reshape(len(obs), 2, self.n), 1, 2)
+        ac = np.swapaxes(self.Jc[rows].toarray().reshape(len(obs), 2, self.n), 1, 2)  # (o, N, 2)
         po, pp = np.searchsorted(need, op[obs]), np.searchsorted(need, pts)
-        return _few_cofactors_from(Y, ac, self.B[obs], Vinv[op[obs]], Vinv[pts], po, pp, qdot)
+        b = self.B[obs]
+        U = ac - np.matmul(Y[po], np.swapaxes(b, 1, 2))  # u = a_c − Y_p bᵀ (o, N, 2)
+        Z = np.concatenate([np.swapaxes(U, 0, 1).reshape(self.n, -1), -np.swapaxes(Y[pp], 0, 1).reshape(self.n, -1)], 1)
+        QZ = qdot(Z).reshape(Z.shape) if self.n and Z.shape[1] else Z.copy()
+        point, ell = light_rows(b, op[obs], pts)
+        H = local_cofactors(point, ell, Vinv) + Z.T @ QZ
+        return LightCofactors(0.5 * (H + H.T), QZ, point, ell, len(obs))
 
     def release(self) -> None:
         self.U = self.W = self.V = self.gc = self.gp = self.Jc = self.Jp = self.B = self.last_step = None
