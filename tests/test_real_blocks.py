@@ -301,6 +301,7 @@ def test_reweighting_model_equals_a_gauss_newton_step(drone):
         assert lin[g][1] == pytest.approx(ref[g][1], rel=1e-8), g
         assert lin[g][0] == pytest.approx(ref[g][0], rel=1e-3), g
         assert abs(lin[g][0] - est[g][0]) > 10 * abs(lin[g][0] - ref[g][0]), g  # the re-weighting moved it
+    assert V._linear_over(model, current)
     start = model.start(current)
     full = adjust(current, replace(aopt, step_sigma_tol=0.0, ftol=0.0, step_tol=0.0))
     sig = np.sqrt(np.einsum("pii->pi", full.point_cov))
@@ -309,3 +310,24 @@ def test_reweighting_model_equals_a_gauss_newton_step(drone):
     assert moved.max() > 0.3  # the step is not trivial
     assert np.max(np.abs(start.X - step.result.block.X)[free] / sig[free]) < 1e-4
     assert np.allclose(start.C, step.result.block.C, atol=1e-4 * np.abs(full.block.C - res.block.C).max())
+
+
+def test_a_linear_model_that_mispredicts_is_left(drone):
+    """The linearity rule refuses a model whose predicted cost the true cost at its step's end does not meet."""
+    from dataclasses import replace
+
+    from orthoap.quality import vce as V
+    from orthoap.solve.adjustment import AdjustOptions
+    from orthoap.solve.normal_equations import Workspace
+
+    *_, block = drone
+    masks = V.group_masks(block)
+    ws = Workspace()
+    res = adjust(block, replace(AdjustOptions(), covariance=False), ws)
+    res, est, _, model = V._round_estimates(res, masks, AdjustOptions(), ws)
+    current = V._rescale(
+        res.block.replace(obs_xy=block.obs_xy, control_xyz=block.control_xyz), masks, V._factors(V.VCEOptions(), est)
+    )
+    assert V._linear_over(model, current)
+    model.v = 3.0 * model.v  # the light rows' residuals as the model knows them, wrong: predicts a 9× larger gain
+    assert not V._linear_over(model, current)

@@ -34,7 +34,13 @@ import numpy as np
 from ..model.block import Block
 from ..solve.adjustment import AdjustmentResult, AdjustOptions, adjust, covariance, gauss_newton_step
 from ..solve.linalg import inv3
-from ..solve.normal_equations import NormalEquations, Workspace, build_normal_equations, observation_weights
+from ..solve.normal_equations import (
+    NormalEquations,
+    Workspace,
+    build_normal_equations,
+    observation_weights,
+    weighted_cost,
+)
 from ..solve.precision import Precision
 from .statistics import redundancy_numbers
 from .vce_linear import ReweightingModel, reweighting_model
@@ -329,6 +335,17 @@ def _one_step_round(current: Block, masks: dict, aopt: AdjustOptions, ws: Worksp
     return None if est is None else (res, est, qpp)
 
 
+def _linear_over(model: ReweightingModel, current: Block) -> bool:
+    """Whether the block is linear over the re-weighted step from the model's state: the cost at the step's
+    end within 10 % of the reduction the linear model predicts (the rule of ``_one_step_round``)."""
+    before, predicted = model.costs(current)
+    end = model.start(current)
+    true, _ = weighted_cost(end, observation_weights(end, 1.0))
+    if not np.isfinite(true) or before - predicted <= 0:
+        return bool(np.isfinite(true) and true <= before * (1 + 1e-9))
+    return abs((before - true) / (before - predicted) - 1.0) <= 0.1
+
+
 def _leave(model: ReweightingModel, current: Block) -> Block:
     """``current`` moved to the linear model's solution at its weights; the model's normal equations go to
     the pool (nothing reads them after this)."""
@@ -412,6 +429,9 @@ def estimate_variance_components(
             else res.block.replace(obs_xy=block.obs_xy, control_xyz=block.control_xyz, prior_xyz=block.prior_xyz)
         )
         current = _rescale(state, masks, factors)
+        if model is not None and not linear and not _linear_over(model, current):
+            model.release()  # far from linear: one-step rounds or re-adjustments, as without the model
+            model = None
         if model is not None:  # the state stays the model's; the step is taken when the rounds leave it
             if k + 1 == opt.max_rounds:
                 current, model = _leave(model, current), None

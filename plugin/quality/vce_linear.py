@@ -98,6 +98,14 @@ class ReweightingModel:
         )
         return out
 
+    def costs(self, block: Block) -> tuple[float, float]:
+        """(Σ (v/σ)² at the model's state, the linear model's Σ (v/σ)² after the re-weighted step), in
+        ``block``'s σ."""
+        s, t = self._weights(block)
+        on = self.group >= 0
+        before = (self.tie_q + float(np.sum(np.where(on, s * self.v**2, 0.0)))) / t**2
+        return before, sum(q for q, _, _ in self.estimates(block).values())
+
     def start(self, block: Block) -> Block:
         """``block`` (the model's state, re-weighted) moved to the re-weighted linear model's solution."""
         s, _ = self._weights(block)
