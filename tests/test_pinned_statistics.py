@@ -260,4 +260,4 @@ def test_ground_effect_of_each_ap(case):
         pts[free] = dx[ref.n_c - 1 :]  # the reduced unknowns lost one column (k) before the points
         scale = np.max(np.abs(pts))
         np.testing.assert_allclose(got[row].ravel(), pts, rtol=0, atol=1e-6 * scale + 1e-12, err_msg=name)
-    assert np.max(np.abs(got)) > 1e-3  # m: the effects compared are not all negligible
+    assert max(np.abs(g).max() for g in got) > 1e-3  # m: the effects compared are not all negligible

@@ -17,11 +17,22 @@ A practical threshold on the ground effect is half the block's ground sample dis
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..solve.adjustment import AdjustmentResult
 
-__all__ = ["image_effect", "ground_shifts", "ap_effects", "block_gsd", "tie_points", "FRAME_PIXEL_MM"]
+__all__ = [
+    "image_effect",
+    "GroundShifts",
+    "ground_shifts",
+    "ap_values",
+    "ap_effects",
+    "block_gsd",
+    "tie_points",
+    "FRAME_PIXEL_MM",
+]
 
 FRAME_PIXEL_MM = 0.010  # nominal pixel of a frame-measurement block in mm (scanned film), for its GSD
 
@@ -39,14 +50,36 @@ def image_effect(cam, name: str, value: float, sigma0: float) -> dict:
     return {"max": float(mag.max()), "rms": rms, "rms_over_sigma0": rms / sigma0 if sigma0 > 0 else None}
 
 
-def ground_shifts(res: AdjustmentResult, rows: list[int], values: np.ndarray) -> np.ndarray:
-    """δX (len(rows), n_pt, 3): the points without each AP (reduced indices ``rows``) minus with it."""
+@dataclass(frozen=True)
+class GroundShifts:
+    """δX per AP, each made when it is read: item k (n_pt, 3) is the points without AP k minus with it.
+
+    ``cross`` (n_rows, n_pt, 3): the cofactors Q_kp (read-only, kept by the precision); ``scale`` (n_rows,):
+    −b̂_k / Q_kk. One AP's array at a time: all of grun44's are 160 MB at 3200 images.
+    """
+
+    cross: np.ndarray
+    scale: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.scale)
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        return self.cross[k] * self.scale[k]
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+
+def ground_shifts(res: AdjustmentResult, rows: list[int], values: np.ndarray) -> GroundShifts:
+    """δX per AP (``GroundShifts``, len(rows) × (n_pt, 3)): the points without each AP (reduced indices ``rows``)
+    minus with it; zero without the precision."""
     prec = res.precision
     if prec is None or prec.normal is None or prec.Qcc is None or not rows:
-        return np.zeros((len(rows), res.block.n_points, 3))
+        return GroundShifts(np.zeros((len(rows), res.block.n_points, 3)), np.zeros(len(rows)))
     qkk = prec.Qcc.diagonal()[rows]
     qpk = prec.point_cross_cofactors(rows)
-    return -qpk * (np.asarray(values) / qkk)[:, None, None]
+    return GroundShifts(qpk, -np.asarray(values, float) / qkk)
 
 
 def block_gsd(res: AdjustmentResult) -> float:
@@ -79,43 +112,48 @@ def tie_points(blk) -> np.ndarray:
     return tie
 
 
-def _stats_per_ap(shifts: np.ndarray, points) -> list[dict]:
-    """``{rms, max}`` per axis of each AP's shifts (n_ap, n_pt, 3) over ``points`` (a mask or indices).
+def _stats_of(shift: np.ndarray, points) -> dict:
+    """``{rms, max}`` per axis of one AP's shifts (n_pt, 3) over ``points`` (a mask or indices)."""
+    rows = np.ascontiguousarray(shift[points].T)  # (3, n): each axis reduced as one contiguous row
+    if not rows.shape[1]:
+        return {"rms": {a: None for a in "xyz"}, "max": {a: None for a in "xyz"}}
+    rms = np.sqrt(np.mean(rows**2, axis=1)).tolist()
+    mx = np.max(np.abs(rows), axis=1).tolist()
+    return {"rms": dict(zip("xyz", rms)), "max": dict(zip("xyz", mx))}
 
-    One AP at a time: its (n, 3) rows are small enough to come from memory already mapped (a copy of
-    the whole selection is tens of MB for grun44, and fresh pages cost more than the sums)."""
-    out = []
-    for s in shifts:
-        rows = np.ascontiguousarray(s[points].T)  # (3, n): each axis reduced as one contiguous row
-        if not rows.shape[1]:
-            out.append({"rms": {a: None for a in "xyz"}, "max": {a: None for a in "xyz"}})
-            continue
-        rms = np.sqrt(np.mean(rows**2, axis=1)).tolist()
-        mx = np.max(np.abs(rows), axis=1).tolist()
-        out.append({"rms": dict(zip("xyz", rms)), "max": dict(zip("xyz", mx))})
-    return out
+
+def _stats_per_ap(shifts, points) -> list[dict]:
+    """``_stats_of`` of each AP's shifts (n_ap × (n_pt, 3)), one AP at a time."""
+    return [_stats_of(s, points) for s in shifts]
+
+
+def ap_values(blk, indices: list[tuple[int, str, int]]) -> np.ndarray:
+    """The estimates b̂ of the APs (camera, name, reduced index) ``indices``."""
+    return np.array([blk.cameras[j].ap_values[blk.cameras[j].ap.names.index(n)] for j, n, _ in indices])
 
 
 def ap_effects(res: AdjustmentResult, indices: list[tuple[int, str, int]]) -> list[dict]:
-    """Per AP (camera, name, reduced index): image effect, ground effect on tie and check points, the shifts."""
+    """Per AP (camera, name, reduced index): image effect, ground effect on tie and check points.
+
+    The shifts themselves: ``ground_shifts(res, rows, ap_values(...))[k]`` (the same cofactors, kept).
+    """
     blk = res.block
     if not indices:
         return []
     rows = [i for _, _, i in indices]
-    values = np.array([blk.cameras[j].ap_values[blk.cameras[j].ap.names.index(n)] for j, n, _ in indices])
+    values = ap_values(blk, indices)
     shifts = ground_shifts(res, rows, values)
-    on_tie = _stats_per_ap(shifts, tie_points(blk))
-    on_check = _stats_per_ap(shifts, blk.check_point)
+    tie = tie_points(blk)
     out = []
     for k, (j, name, _) in enumerate(indices):
-        g = dict(on_tie[k], check=on_check[k])
+        s = shifts[k]  # one AP's (n_pt, 3) at a time
+        g = dict(_stats_of(s, tie), check=_stats_of(s, blk.check_point))
         out.append(
             {
                 "camera": blk.cameras[j].name,
                 "name": name,
                 "image_effect": image_effect(blk.cameras[j], name, float(values[k]), res.sigma0),
                 "ground_effect": g,
-                "shift": shifts[k],
             }
         )
     return out

@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..model.block import Block
-from ..quality.ap_effect import ap_effects, block_gsd, tie_points
+from ..quality.ap_effect import ap_effects, ap_values, block_gsd, ground_shifts, tie_points
 from ..quality.blunders import robust_adjust, snoop
 from ..quality.control_fit import control_fit
 from ..quality.cross_validation import cross_validate
@@ -156,7 +156,10 @@ def _ap_effect_rows(rows: list[dict], res: AdjustmentResult, min_ground: float |
     def size(e):
         return max((v for v in e["ground_effect"]["rms"].values() if v is not None), default=0.0)
 
-    big = max(effects, key=size)
+    indices = ap_indices(res)
+    k = max(range(len(effects)), key=lambda i: size(effects[i]))
+    big = effects[k]
+    shift = ground_shifts(res, [i for _, _, i in indices], ap_values(blk, indices))[k]  # the kept cofactors
     idx = np.flatnonzero(tie_points(blk))
     if idx.size > 3000:
         idx = np.sort(np.random.default_rng(0).choice(idx, 3000, replace=False))
@@ -165,9 +168,9 @@ def _ap_effect_rows(rows: list[dict], res: AdjustmentResult, min_ground: float |
         "name": big["name"],
         "x": blk.X[idx, 0],
         "y": blk.X[idx, 1],
-        "dx": big["shift"][idx, 0],
-        "dy": big["shift"][idx, 1],
-        "dz": big["shift"][idx, 2],
+        "dx": shift[idx, 0],
+        "dy": shift[idx, 1],
+        "dz": shift[idx, 2],
         "units": blk.ground_units,
         "meaning": "points adjusted without this AP minus with it (first order)",
     }

@@ -137,8 +137,8 @@ MUTATIONS = [
              'terms["corrected"][axis].append(term * ratios[c, a])',
              "TS correction applied as the variance ratio, not its root"),
     Mutation("ground_effect_sign", "orthoap.quality.ap_effect", "ground_shifts",
-             "return -qpk * (np.asarray(values) / qkk)[:, None, None]",
-             "return qpk * (np.asarray(values) / qkk)[:, None, None]",
+             "return GroundShifts(qpk, -np.asarray(values, float) / qkk)",
+             "return GroundShifts(qpk, np.asarray(values, float) / qkk)",
              "ground effect of an AP with the wrong sign (points with minus without)"),
     # ---- data snooping
     Mutation("w_without_sqrt", "orthoap.quality.blunders", "w_test",
