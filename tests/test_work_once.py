@@ -216,6 +216,8 @@ def test_light_cofactors_equal_the_dense_inverse(monkeypatch):
     ref = L @ Ninv @ L.T
     np.testing.assert_allclose(lc.H, ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
     y = np.random.default_rng(1).normal(size=len(ref))
-    dc, dp = light_step(lc, y, block_ne.back, inv3(block_ne.V), m)
     x = Ninv @ (-L.T @ y)
-    np.testing.assert_allclose(np.concatenate([dc, dp.ravel()]), x, rtol=1e-7, atol=1e-9 * np.abs(x).max())
+    gen = generic.light_cofactors(inv3(generic.V), lambda z: Qcc @ z, obs, pts)
+    for cof, ne in ((lc, block_ne), (gen, generic)):
+        dc, dp = light_step(cof, y, ne.back, inv3(ne.V), m)
+        np.testing.assert_allclose(np.concatenate([dc, dp.ravel()]), x, rtol=1e-7, atol=1e-9 * np.abs(x).max())

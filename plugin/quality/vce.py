@@ -15,7 +15,8 @@ residuals v_i and redundancy share r_i = tr((Q_vv P)_ii):
     σ̂_i² = σ_i² · Σ (v_i / σ_i)² / r_i,      σ(σ̂_i) ≈ σ̂_i / √(2 r_i)
 
 The groups are re-weighted with σ_i ← σ̂_i and the block re-adjusted (from the previous solution:
-one Gauss-Newton step where that is linear enough, ``_one_step_round``) until every σ̂_i / σ_i is
+on the first round's linearisation, ``vce_linear``, or one Gauss-Newton step, ``_one_step_round``,
+where that is linear enough) until every σ̂_i / σ_i is
 settled, or ``max_rounds`` rounds. Settled: within ``tolerance`` of 1, or
 within ``precision`` × σ(σ̂_i)/σ̂_i = precision / √(2 r_i) of 1, whichever is larger: a group of ten
 targets (r ≈ 15) knows its σ̂ only to 18 %, so iterating its factor to 1 % would buy nothing but
@@ -360,11 +361,13 @@ def estimate_variance_components(
 ) -> VarianceComponents:
     """Iterated VCE (module docstring). The first adjustment uses the stated σ; each round warm-starts.
 
-    Rounds after the first re-weight and start from the previous solution. Each takes one
-    Gauss-Newton step (``_one_step_round``) where the problem is linear over it, else it is a full
-    re-adjustment. Once the factors settle after a one-step round, a full adjustment at the same
-    weights ends the estimation (its own estimates must be settled too): the result is always a
-    converged adjustment, with covariance.
+    Rounds after the first re-weight. Without camera priors they are solved on the first round's
+    linearisation in the space of the light rows (``vce_linear``: no rebuild), where the block is linear
+    over the first re-weighted step; else each takes one Gauss-Newton step from the previous solution
+    (``_one_step_round``) where the problem is linear over it, else it is a full re-adjustment. Once
+    the factors settle after a linearised or one-step round, a full adjustment at the same weights (from
+    the linear model's solution) ends the estimation; its own estimates must be settled too: the result
+    is always a converged adjustment, with covariance.
     """
     aopt = replace(adjust_options or AdjustOptions(), covariance=True)
     opt = options or VCEOptions()
