@@ -32,3 +32,21 @@ def test_demo_runs(capsys):
     assert main(["demo", "--simulated"]) == 0
     out = capsys.readouterr().out
     assert "sigma0" in out and "ebner12 --select" in out
+
+
+def test_the_command_turns_numpys_huge_page_advice_off_unless_set():
+    """``process_defaults`` (the command's first step) sets NUMPY_MADVISE_HUGEPAGE=0 before numpy is imported;
+    a value in the caller's environment wins."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from orthoap.cli.entry import process_defaults; process_defaults(); import numpy; "
+        "print(numpy._core.multiarray._get_madvise_hugepage())"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    for given, expected in ((None, "False"), ("1", "True")):
+        e = dict(env) if given is None else dict(env, NUMPY_MADVISE_HUGEPAGE=given)
+        out = subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True, check=True)
+        assert out.stdout.strip() == expected, (given, out.stdout, out.stderr)

@@ -17,11 +17,12 @@ import ast
 import importlib
 import importlib.util
 import logging
+import os
 import sys
 
 from ..errors import EnvironmentFault, OrthoapError
 
-__all__ = ["main", "build_parser", "COMMANDS"]
+__all__ = ["main", "build_parser", "process_defaults", "COMMANDS"]
 
 # Each module in orthoap.cli.commands defines NAME, HELP, add_arguments(parser) and run(args) -> int.
 COMMANDS = ["demo", "simulate", "adjust", "report", "study", "batch"]
@@ -99,7 +100,20 @@ def _command_in(argv: list[str]) -> str | None:
     return None
 
 
+def process_defaults() -> None:
+    """What an ``orthoap`` process sets before numpy is imported; a value the caller set wins.
+
+    NUMPY_MADVISE_HUGEPAGE=0: numpy asks for transparent huge pages for every array of 4 MB and more. Where the
+    kernel then compacts memory on the page fault (THP "madvise" with defrag "madvise", a common default), the
+    first touches of fresh arrays stall: a 3200-image ebner12 job spent 4.5-5.2 s of system time with it and
+    1.2-1.3 s without, and its wall time fell by 15-20 %. The Python API leaves numpy as the caller has it.
+    """
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+
+
 def main(argv: list[str] | None = None) -> int:
+    process_defaults()
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _command_in(argv)
     parser = build_parser({command} if command else set())
