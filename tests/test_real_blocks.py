@@ -331,3 +331,20 @@ def test_a_linear_model_that_mispredicts_is_left(drone):
     assert V._linear_over(model, current)
     model.v = 3.0 * model.v  # the light rows' residuals as the model knows them, wrong: predicts a 9× larger gain
     assert not V._linear_over(model, current)
+
+
+def test_linearised_rounds_of_the_generic_normal_equations(drone, monkeypatch):
+    """The generic sparse normal equations (many camera-wide unknowns) take the same linearised rounds to the
+    same estimates as the block-structured ones."""
+    import orthoap.solve.normal_equations as neq
+
+    *_, block = drone
+    ref = estimate_variance_components(block)
+    monkeypatch.setattr(neq, "structured", lambda *a: False)
+    got = estimate_variance_components(block)
+    assert [r.get("linearised", False) for r in got.rounds] == [r.get("linearised", False) for r in ref.rounds]
+    assert any(r.get("linearised") for r in got.rounds)
+    for a, b in zip(got.groups, ref.groups):
+        assert a["group"] == b["group"] and a["estimated"] == b["estimated"]
+        if a["estimated"]:
+            assert a["sigma_hat"] == pytest.approx(b["sigma_hat"], rel=1e-6), a["group"]
