@@ -135,9 +135,13 @@ def test_scaled_selected_inverse_equals_the_scaled_dense_inverse():
     np.testing.assert_allclose(z, ref, rtol=1e-10, atol=1e-14)
 
 
-def test_ap_point_cross_cofactors_from_the_blocks_equal_the_sparse_w_product():
+@pytest.mark.parametrize("chunk", [8192, 7])
+def test_ap_point_cross_cofactors_from_the_blocks_equal_the_sparse_w_product(monkeypatch, chunk):
+    """Also with chunks of 7 points (the camera-wide share one BLAS product per chunk)."""
     from orthoap.quality.statistics import ap_indices
+    from orthoap.solve import kernels
 
+    monkeypatch.setattr(kernels, "_CROSS_CHUNK", chunk)
     spec = SimulationSpec(strips=3, photos=6, grid="dense", points_per_image=40, side_overlap=0.3)
     res = adjust(with_ap_set(simulate_block(spec).block, "ebner12"), AdjustOptions(cofactors="selected", **EXACT))
     prec = res.precision

@@ -335,12 +335,10 @@ def point_variance_terms(B, d, cols, c0: int, c1: int, Vinv, WeT, Wg, pt_order, 
 
 
 @jit
-def _point_cross_terms(Vinv, WeT, Wg, oi, order, starts, q, ne, p0, p1, out):
+def _point_cross_terms(Vinv, WeT, oi, order, starts, q, ne, p0, p1, t, out):
     k = q.shape[0]
-    g = Wg.shape[2]
-    t = np.zeros((3, k))
     for p in range(p0, p1):
-        t[:] = 0.0
+        tp = t[p - p0]  # (3, k): W_g,p q_gᵀ from BLAS, the images' share added here
         if ne:
             for e in range(starts[p], starts[p + 1]):
                 o = order[e]
@@ -350,25 +348,36 @@ def _point_cross_terms(Vinv, WeT, Wg, oi, order, starts, q, ne, p0, p1, out):
                         s = 0.0
                         for b in range(6):
                             s += WeT[o, a, b] * q[j, c0 + b]
-                        t[a, j] += s
-        for a in range(3):
-            for j in range(k):
-                s = 0.0
-                for c in range(g):
-                    s += Wg[p, a, c] * q[j, ne + c]
-                t[a, j] += s
+                        tp[a, j] += s
         for j in range(k):
             for a in range(3):
-                out[j, p, a] = -(Vinv[p, a, 0] * t[0, j] + Vinv[p, a, 1] * t[1, j] + Vinv[p, a, 2] * t[2, j])
+                out[j, p, a] = -(Vinv[p, a, 0] * tp[0, j] + Vinv[p, a, 1] * tp[1, j] + Vinv[p, a, 2] * tp[2, j])
+
+
+_CROSS_CHUNK = 8192  # points per BLAS product W_g q_gᵀ: (3 · 8192, k) per thread, 8.6 MB for grun44
 
 
 def point_cross_terms(Vinv, WeT, Wg, obs_image, pt_order, pt_starts, q: np.ndarray, ne: int) -> np.ndarray:
     """−V⁻¹ (q W)ᵀ per point, (len(q), m, 3), for rows q (·, n) over the reduced unknowns (ne of them the
-    images'): the cross cofactors Q_kp = −(Qcc W V⁻¹)_kp when q holds rows of Qcc; per point, two threads."""
+    images'): the cross cofactors Q_kp = −(Qcc W V⁻¹)_kp when q holds rows of Qcc; per point, two threads.
+
+    The camera-wide share W_g,p q_gᵀ is one serial BLAS product per chunk of points (a dense (3c × g)(g × k)
+    product: grun44's 47 × 44 per point), the images' share and V⁻¹ a compiled loop over the chunk."""
+    from .linalg import sdot
+
     q = np.ascontiguousarray(q, dtype=float)
-    out = np.empty((len(q), len(pt_starts) - 1, 3))
-    each_range(
-        lambda p0, p1: _point_cross_terms(Vinv, WeT, Wg, obs_image, pt_order, pt_starts, q, ne, p0, p1, out),
-        balanced_ranges(pt_starts, workers()),
-    )
+    k, g = len(q), Wg.shape[2]
+    out = np.empty((k, len(pt_starts) - 1, 3))
+    qg = np.ascontiguousarray(q[:, ne:].T)  # (g, k)
+
+    def run(p0: int, p1: int) -> None:
+        for c0 in range(p0, p1, _CROSS_CHUNK):
+            c1 = min(p1, c0 + _CROSS_CHUNK)
+            if g:
+                t = sdot(Wg[c0:c1].reshape(-1, g), qg).reshape(c1 - c0, 3, k)
+            else:
+                t = np.zeros((c1 - c0, 3, k))
+            _point_cross_terms(Vinv, WeT, obs_image, pt_order, pt_starts, q, ne, c0, c1, t, out)
+
+    each_range(run, balanced_ranges(pt_starts, workers()))
     return out
