@@ -348,3 +348,20 @@ def test_linearised_rounds_of_the_generic_normal_equations(drone, monkeypatch):
         assert a["group"] == b["group"] and a["estimated"] == b["estimated"]
         if a["estimated"]:
             assert a["sigma_hat"] == pytest.approx(b["sigma_hat"], rel=1e-6), a["group"]
+
+
+def test_rounds_fall_back_to_one_step_rounds_when_not_linear(drone, monkeypatch):
+    """Where the first linearised round finds the block not linear over it, the rounds are one Gauss-Newton
+    step each, as without the model, and end at the same estimates (within a tenth of σ(σ̂))."""
+    from orthoap.quality import vce as V
+
+    *_, block = drone
+    ref = estimate_variance_components(block)
+    monkeypatch.setattr(V, "_linear_over", lambda model, current: False)
+    got = estimate_variance_components(block)
+    assert got.converged and got.result.cofactors is not None
+    assert not any(r.get("linearised") for r in got.rounds)
+    assert any(r["iterations"] == 1 for r in got.rounds[1:-1]), got.rounds  # one-step rounds instead
+    for a, b in zip(got.groups, ref.groups):
+        if a["estimated"]:
+            assert abs(a["sigma_hat"] - b["sigma_hat"]) <= 0.1 * b["sigma_of_sigma_hat"], (a, b)
