@@ -9,7 +9,7 @@ to the camera-side column u = a_cᵀ − Y_p bᵀ (a point-coordinate row e to �
 
 Z the reduced columns (N, k). One multi-column solve (QZ = Qcc Z) gives H whole. A weight change on
 the light rows alone then needs nothing but H (``orthoap.quality.vce_linear``); the step it makes
-is δ = −N⁻¹ Lᵀ y for a k-vector y: dc = −QZ y, and the points back-substituted (``step``).
+is δ = −N⁻¹ Lᵀ y for a k-vector y: dc = −QZ y, and the points back-substituted (``light_step``).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LightCofactors", "local_cofactors", "light_step"]
+__all__ = ["LightCofactors", "light_rows", "local_cofactors", "light_step"]
 
 
 @dataclass(frozen=True)
