@@ -297,7 +297,7 @@ def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws
     if not res.layout.n:
         res = covariance(res, aopt)
         return res, group_estimates(res, masks), None, None
-    S, _ = normal.reduced(0.0, normal.vinv(0.0))
+    S, _ = normal.reduced(0.0, Vinv)
     f = normal.factor(S, aopt.solver)
     model, qpp = _light_model(res, masks, normal, Vinv, f.solve)
     if model is None:
@@ -404,12 +404,8 @@ def estimate_variance_components(
         if first is None:  # the control-fit test reads the first round's control-point covariances
             first = res if res.cofactors is not None or qpp is None else _with_control_covariance(res, qpp)
         factors = _factors(opt, est)
-        iterations = 0 if linear else res.iterations
-        rounds.append(
-            {"round": k, "iterations": iterations, "success": True if linear else res.success, "factors": dict(factors)}
-        )
-        if linear:
-            rounds[-1]["linearised"] = True
+        row = {"round": k, "iterations": 0 if linear else res.iterations, "success": linear or res.success}
+        rounds.append(row | {"factors": dict(factors)} | ({"linearised": True} if linear else {}))
         log.info(
             "variance components, round %d (%s): %s",
             k,

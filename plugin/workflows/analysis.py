@@ -139,7 +139,8 @@ def snoop_summary(w: np.ndarray, t: np.ndarray, alpha0: float, n_flagged: int) -
 
 def _ap_effect_rows(rows: list[dict], res: AdjustmentResult, min_ground: float | None) -> dict | None:
     """Adds image_effect / ground_effect / relevant to the AP ``rows``; returns the Z-effect map of the largest."""
-    effects = ap_effects(res, ap_indices(res)) if res.cofactors is not None else []
+    indices = ap_indices(res)
+    effects = ap_effects(res, indices) if res.cofactors is not None else []
     by_key = {(e["camera"], e["name"]): e for e in effects}
     for row in rows:
         e = by_key.get((row["camera"], row["name"]))
@@ -156,7 +157,6 @@ def _ap_effect_rows(rows: list[dict], res: AdjustmentResult, min_ground: float |
     def size(e):
         return max((v for v in e["ground_effect"]["rms"].values() if v is not None), default=0.0)
 
-    indices = ap_indices(res)
     k = max(range(len(effects)), key=lambda i: size(effects[i]))
     big = effects[k]
     shift = ground_shifts(res, [i for _, _, i in indices], ap_values(blk, indices))[k]  # the kept cofactors
