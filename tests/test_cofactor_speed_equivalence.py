@@ -60,7 +60,8 @@ def test_block_point_and_observation_cofactors_equal_the_generic_ones(monkeypatc
     np.testing.assert_allclose(kept, ref_h, rtol=1e-8, atol=1e-8)  # entries ≤ 1
     np.testing.assert_allclose(again, kept, rtol=1e-11, atol=1e-13)
     free = res.layout.free_point
-    np.testing.assert_allclose(res.point_cov, res.sigma0**2 * qpp * (free[:, :, None] & free[:, None, :]), rtol=1e-12)
+    want = res.sigma0**2 * qpp * (free[:, :, None] & free[:, None, :])  # other point ranges: other rounding
+    np.testing.assert_allclose(res.point_cov, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
 
 
 def test_point_terms_are_not_used_for_other_cofactors():

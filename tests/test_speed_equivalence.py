@@ -264,7 +264,16 @@ def test_fit_domes_equal_the_fits_one_by_one():
     dzs = [1e-4 * np.sum((xy - centre) ** 2, axis=1) * s + rng.normal(0, 0.01, 500) for s in (1.0, -0.5, 2.0)]
     dzs[1][7] = np.nan  # its own design
     dzs.append(np.full(500, np.nan))  # no point left
-    assert fit_domes(xy, dzs, centre, R) == [_fit_dome_alone(xy, dz, centre, R) for dz in dzs]
+    dzs += [dzs[0] * s for s in np.linspace(-3.0, 3.0, 11)]  # more fields than one solve takes
+    got, want = fit_domes(xy, dzs, centre, R), [_fit_dome_alone(xy, dz, centre, R) for dz in dzs]
+    assert [sorted(g) for g in got] == [sorted(w) for w in want] and [g["n"] for g in got] == [w["n"] for w in want]
+    for g, w in zip(got, want):
+        if w["amplitude"] is None:
+            assert g["amplitude"] is None and g["sigma"] is None
+            continue
+        for key in ("amplitude", "sigma", "a", "offset", "rms"):
+            assert g[key] == pytest.approx(w[key], rel=1e-9, abs=1e-15), key
+        assert g["tilt"] == pytest.approx(w["tilt"], rel=1e-9, abs=1e-15)
 
 
 # ---------------------------------------------------------------- jsonable: exact plain types first
@@ -484,3 +493,27 @@ def test_w_times_equals_the_sparse_w(adjusted_blocks, which):
     ne = adjusted_blocks[which].precision.normal
     vp = np.random.default_rng(3).normal(size=(ne.W.shape[1], 7))
     np.testing.assert_allclose(_w_times(ne, vp), ne.W @ vp, rtol=1e-13, atol=1e-13 * np.abs(ne.W @ vp).max())
+
+
+def test_json_text_is_the_json_of_the_result_one_record_a_line():
+    import json
+
+    from orthoap.report.results import json_text
+
+    obj = {
+        "sigma0": 0.5,
+        "units": {"image": "px", "ground": "m"},
+        "images": [{"name": "a", "xyz": [1.0, 2.0, 3.5]}, {"name": "b\n", "xyz": [4.0, 5.0, 6.0]}],
+        "plots": {"x": [0.1, 0.2], "deep": {"k": [{"v": 1}]}},
+        "empty": {},
+        "none": [],
+        "n": None,
+    }
+    text = json_text(obj)
+    assert json.loads(text) == obj
+    lines = text.splitlines()
+    assert '  {"name": "a", "xyz": [1.0, 2.0, 3.5]},' in lines  # one image a line
+    assert '  "deep": {"k": [{"v": 1}]}' in lines  # below the top two levels: one line
+    assert lines[0] == "{" and lines[-1] == "}"
+    with pytest.raises(ValueError):
+        json_text({"bad": float("nan")})

@@ -221,3 +221,60 @@ def test_light_cofactors_equal_the_dense_inverse(monkeypatch):
     for cof, ne in ((lc, block_ne), (gen, generic)):
         dc, dp = light_step(cof, y, ne.back, inv3(ne.V), m)
         np.testing.assert_allclose(np.concatenate([dc, dp.ravel()]), x, rtol=1e-7, atol=1e-9 * np.abs(x).max())
+
+
+def test_later_steps_keep_the_undamped_factor(adjusted):
+    """After a step at low damping the loop takes the Gauss-Newton step, and keeps its factor of the undamped
+    reduced matrix for the precision: S⁻¹ from it against S assembled dense from the normal equations the
+    precision holds, and inverted whole."""
+    from orthoap.solve.normal_equations import undamped_reduced
+
+    blk, _ = adjusted
+    res = adjust(blk, AdjustOptions(covariance=False))
+    assert res.iterations >= 2
+    prec = res.precision
+    assert prec.checked is not None and prec.normal is not None
+    f, s = prec.checked[1]
+    S = undamped_reduced(prec.normal)[0].toarray()
+    S = np.triu(S) + np.triu(S, 1).T if prec.normal.upper else S
+    b = np.random.default_rng(4).normal(size=(len(S), 3))
+    want = np.linalg.solve(S, b)
+    np.testing.assert_allclose(s[:, None] * f.solve(s[:, None] * b), want, rtol=1e-8, atol=1e-10 * np.abs(want).max())
+
+
+def test_vce_first_round_factorises_once_less_with_the_same_figures(adjusted, monkeypatch):
+    """The first VCE round re-uses the adjustment's last undamped factor: one factorisation fewer than
+    when it factorises the reduced matrix itself, and the same factors and σ̂ to 1e-9."""
+    from dataclasses import replace
+
+    import orthoap.quality.vce as vce
+    import orthoap.solve.linalg as linalg
+
+    blk, _ = adjusted
+    count = {"n": 0}
+    real_init = linalg.Factor.__init__
+
+    def counting(self, *a, **k):
+        count["n"] += 1
+        real_init(self, *a, **k)
+
+    monkeypatch.setattr(linalg.Factor, "__init__", counting)
+    kept = estimate_variance_components(blk)
+    n_kept = count["n"]
+    real_adjust = vce.adjust
+
+    def without_factor(*a, **k):
+        res = real_adjust(*a, **k)
+        if res.precision is not None and res.precision.checked is not None:
+            res = replace(res, precision=replace(res.precision, checked=None))
+        return res
+
+    monkeypatch.setattr(vce, "adjust", without_factor)
+    count["n"] = 0
+    again = estimate_variance_components(blk)
+    assert n_kept == count["n"] - 1
+    assert len(kept.rounds) == len(again.rounds)
+    for a, b in zip(kept.rounds, again.rounds):
+        assert a["factors"] == pytest.approx(b["factors"], rel=1e-9)
+    for a, b in zip(kept.groups, again.groups):
+        assert a["group"] == b["group"] and a["sigma_hat"] == pytest.approx(b["sigma_hat"], rel=1e-9)

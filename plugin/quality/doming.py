@@ -81,18 +81,26 @@ def fit_dome(xy: np.ndarray, dz: np.ndarray, centre: np.ndarray, R: float) -> di
 
 
 def fit_domes(xy: np.ndarray, dzs: list, centre: np.ndarray, R: float) -> list[dict]:
-    """``fit_dome`` of each height field in ``dzs`` at the same xy: the design built once where they share it."""
+    """``fit_dome`` of each height field in ``dzs`` at the same xy: one design, and one least-squares solve for
+    every run of fields that share their valid points (columns of one right-hand side)."""
     xy = np.asarray(xy, float)
     ok_xy = np.isfinite(xy).all(axis=1)
-    shared = None
-    out = []
-    for dz in dzs:
-        dz = np.asarray(dz, float)
-        ok = np.isfinite(dz) & ok_xy
-        if shared is None or not np.array_equal(ok, shared[0]):
-            shared = (ok, _dome_design(xy[ok], centre, R))
-        out.append(_fit_one(dz[ok], shared[1], R))
+    fields = [np.asarray(dz, float) for dz in dzs]
+    masks = [np.isfinite(dz) & ok_xy for dz in fields]
+    out: list[dict] = []
+    i = 0
+    while i < len(fields):
+        j = i + 1
+        while j < len(fields) and j - i < _FIT_COLUMNS and np.array_equal(masks[j], masks[i]):
+            j += 1
+        ok = masks[i]
+        design = _dome_design(xy[ok], centre, R)
+        out += _fit_columns(np.column_stack([f[ok] for f in fields[i:j]]), design, R)
+        i = j
     return out
+
+
+_FIT_COLUMNS = 8  # height fields per solve: bounds the (points × fields) temporaries
 
 
 def _dome_design(xy: np.ndarray, centre: np.ndarray, R: float) -> tuple | None:
@@ -107,26 +115,30 @@ def _dome_design(xy: np.ndarray, centre: np.ndarray, R: float) -> tuple | None:
     return A, As, scale, np.linalg.inv(As.T @ As)
 
 
-def _fit_one(dz: np.ndarray, design: tuple | None, R: float) -> dict:
-    n = len(dz)
-    out = {"amplitude": None, "sigma": None, "n": int(n)}
+def _fit_columns(dz: np.ndarray, design: tuple | None, R: float) -> list[dict]:
+    """The fit of each column of dz (n, K) on ``design``."""
+    n, K = dz.shape
     if design is None:
-        return out
+        return [{"amplitude": None, "sigma": None, "n": int(n)} for _ in range(K)]
     A, As, scale, N_inv = design
     coef_s, *_ = np.linalg.lstsq(As, dz, rcond=None)
-    coef = coef_s * scale
+    coef = coef_s * scale[:, None]
     resid = dz - A @ coef
-    s2 = float(resid @ resid) / (n - 4)
-    sig_a = np.sqrt(s2 * N_inv[0, 0]) * scale[0]
-    out.update(
-        amplitude=float(coef[0] * R**2),
-        sigma=float(sig_a * R**2),
-        a=float(coef[0]),
-        tilt={"x": float(coef[1]), "y": float(coef[2])},
-        offset=float(coef[3]),
-        rms=float(np.sqrt(np.mean(resid**2))),
-    )
-    return out
+    ss = np.einsum("ik,ik->k", resid, resid)
+    sig_a = np.sqrt(ss / (n - 4) * N_inv[0, 0]) * scale[0]
+    rms = np.sqrt(ss / n)
+    return [
+        {
+            "amplitude": float(coef[0, k] * R**2),
+            "sigma": float(sig_a[k] * R**2),
+            "n": int(n),
+            "a": float(coef[0, k]),
+            "tilt": {"x": float(coef[1, k]), "y": float(coef[2, k])},
+            "offset": float(coef[3, k]),
+            "rms": float(rms[k]),
+        }
+        for k in range(K)
+    ]
 
 
 def check_point_dome(

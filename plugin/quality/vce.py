@@ -289,17 +289,28 @@ def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws
         res = covariance(res, aopt)
         return res, group_estimates(res, masks), None, None
     normal = res.precision.normal if res.precision is not None else None  # one step back (REUSE_STEP_SIGMA)
+    checked = res.precision.checked if normal is not None else None  # its undamped factor, if the last step had it
     if normal is None:
         normal = build_normal_equations(res.block, res.layout, observation_weights(res.block, res.sigma_ref), ws)
         ws.last = None  # only the structure is shared between rounds
-    Vinv = inv3(normal.V)
-    res = replace(res, precision=Precision(res.layout, res.sigma0, normal, Vinv=Vinv, point_ids=res.block.point_ids))
+    Vinv = res.precision.Vinv if checked is not None and res.precision.Vinv is not None else inv3(normal.V)
+    res = replace(
+        res,
+        precision=Precision(res.layout, res.sigma0, normal, Vinv=Vinv, point_ids=res.block.point_ids, checked=checked),
+    )
     if not res.layout.n:
         res = covariance(res, aopt)
         return res, group_estimates(res, masks), None, None
-    S, _ = normal.reduced(0.0, Vinv)
-    f = normal.factor(S, aopt.solver)
-    model, qpp = _light_model(res, masks, normal, Vinv, f.solve)
+    if checked is not None:  # the factor of diag(s) S diag(s): S⁻¹ z = s · f⁻¹(s · z)
+        f, scale = checked[1]
+        col = scale[:, None]
+
+        def qdot(z: np.ndarray) -> np.ndarray:
+            return (col if z.ndim == 2 else scale) * f.solve((col if z.ndim == 2 else scale) * z)
+    else:
+        S, _ = normal.reduced(0.0, Vinv)
+        qdot = normal.factor(S, aopt.solver).solve
+    model, qpp = _light_model(res, masks, normal, Vinv, qdot)
     if model is None:
         res = covariance(res, aopt)
         return res, group_estimates(res, masks), None, None

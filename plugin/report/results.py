@@ -23,7 +23,7 @@ from ..quality.statistics import (
 )
 from ..solve.adjustment import AdjustmentResult
 
-__all__ = ["SCHEMA_VERSION", "result_to_dict", "write_json", "jsonable"]
+__all__ = ["SCHEMA_VERSION", "result_to_dict", "write_json", "json_text", "jsonable"]
 
 SCHEMA_VERSION = "1.1"  # 1.1: variance_components, vce, control_fit, cross_validation, ap effects, ts.practical
 
@@ -191,5 +191,29 @@ def result_to_dict(res: AdjustmentResult, alpha: float = 0.05, ts_k: int = 3) ->
 
 
 def write_json(obj: dict, path) -> None:
-    """Write JSON atomically (temporary file in the same folder, then rename)."""
-    write_text_atomic(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
+    """Write JSON atomically (temporary file in the same folder, then rename), laid out by ``json_text``."""
+    write_text_atomic(path, json_text(obj) + "\n")
+
+
+_EXPAND_DEPTH = 1  # containers down to this depth get a line per key / element; deeper ones are one line each
+
+
+def json_text(obj) -> str:
+    """``obj`` as JSON text: the top levels indented one key (or list record) per line, every deeper value on
+    one line. Every line is then a whole record (an image, an AP, a control point), and the text is encoded
+    by the json module's C encoder, which ``indent`` would switch off (a 3 MB result took 0.5 s that way)."""
+    encode = json.JSONEncoder(allow_nan=False, separators=(", ", ": ")).encode
+    key = json.JSONEncoder().encode
+
+    def layout(x, depth: int) -> str:
+        if depth > _EXPAND_DEPTH:
+            return encode(x)
+        pad, inner = " " * depth, " " * (depth + 1)
+        if type(x) is dict and x:
+            items = (f"{inner}{key(str(k))}: {layout(v, depth + 1)}" for k, v in x.items())
+            return "{\n" + ",\n".join(items) + "\n" + pad + "}"
+        if type(x) is list and x and any(type(v) in (dict, list) for v in x):
+            return "[\n" + ",\n".join(inner + layout(v, depth + 1) for v in x) + "\n" + pad + "]"
+        return encode(x)
+
+    return layout(obj, 0)

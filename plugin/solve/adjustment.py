@@ -167,9 +167,10 @@ def covariance(res: AdjustmentResult, options: AdjustOptions | None = None) -> A
     opt = options or AdjustOptions()
     opt.check()
     ne = res.precision.normal if res.precision is not None else None
+    checked = res.precision.checked if ne is not None else None
     if ne is None:
         ne = build_normal_equations(res.block, res.layout, observation_weights(res.block, res.sigma_ref))
-    prec = estimate_precision(ne, res.layout, opt, res.sigma0, res.block.point_ids)
+    prec = estimate_precision(ne, res.layout, opt, res.sigma0, res.block.point_ids, checked)
     return replace(res, precision=prec)
 
 
@@ -220,12 +221,24 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
     status, it = 0, 0
     history = []
     state, r_state = block, None
+    gauss_newton = first is not None  # later steps undamped while they may be (see below)
     for it in range(1, opt.max_iterations + 1):
         accepted = False
         while lam <= 1e12:
             try:
                 if first is not None:
                     (dc, dp), first = first, None
+                elif lam < opt.initial_damping and checked is None and gauss_newton:
+                    # the last step was taken at low damping: the Gauss-Newton step, from the undamped factor
+                    # that the precision (or the VCE's first round) then re-uses instead of factorising again.
+                    # Where that factor is refused or nearly singular, damped steps from here on, as before:
+                    # the rank check of the solution names what the block cannot determine.
+                    try:
+                        gn, checked = checked_first_step(normal, layout, opt.rank_tol, opt.solver)
+                    except RankDeficientError:
+                        gn = checked = None
+                    gauss_newton = gn is not None
+                    dc, dp = gn if gn is not None else damped_step(normal, lam, opt.solver)
                 else:
                     dc, dp = damped_step(normal, lam, opt.solver)
             except RankDeficientError:
@@ -289,7 +302,7 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
     if opt.covariance:
         precision = estimate_precision(normal, layout, opt, sigma0, state.point_ids, checked)
     elif normal is not None:  # not inverted: of the last state (not converged) or one step back (REUSE_STEP_SIGMA)
-        precision = Precision(layout, sigma0, normal, Vinv=inv3(normal.V), point_ids=state.point_ids)
+        precision = Precision(layout, sigma0, normal, Vinv=inv3(normal.V), point_ids=state.point_ids, checked=checked)
     v = r_state / w.obs if r_state is not None else None
     if workspace is None:
         ws.close()

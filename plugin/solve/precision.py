@@ -34,6 +34,8 @@ class Precision:
     point_cov : (n_pt, 3, 3) σ0² Q_pp of every object point (ground units²; zero for constant
         coordinates; NaN for points whose covariance was not computed), or None
     Vinv : (n_pt, 3, 3) V⁻¹ of the normal equations at the solution, or None
+    checked : (S, (factor, scale)) of the rank check of ``normal``'s undamped reduced matrix, when the
+        adjustment factorised it (``estimate_precision`` and the VCE's first round re-use it), or None
     """
 
     layout: Layout
@@ -43,6 +45,7 @@ class Precision:
     point_cov: np.ndarray | None = None
     Vinv: np.ndarray | None = None
     point_ids: np.ndarray | None = None
+    checked: tuple | None = field(default=None, repr=False)
     _memo: dict = field(default_factory=dict, repr=False)  # residual and AP-point cofactors, asked for thrice
 
     @property
