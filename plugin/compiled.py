@@ -1,4 +1,4 @@
-"""Compiled loops: numba's decorator as orthoap uses it, and the two-thread range runner.
+"""Compiled loops: numba's decorator as orthoap uses it (the two-thread range runner is ``orthoap.threads``).
 
 Kernels are compiled without the GIL on their first call (a few seconds) and the machine code is
 cached next to their module, or in numba's user cache when the package folder is read-only; later
@@ -8,11 +8,9 @@ into arrays its caller owns, so ``each_range`` can give each thread its own rows
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
-
-import numpy as np
 from numba import njit
+
+from .threads import balanced_ranges, each_range, even_ranges, workers
 
 __all__ = ["jit", "workers", "balanced_ranges", "even_ranges", "each_range"]
 
@@ -23,40 +21,3 @@ def jit(fn):
         return njit(cache=True, nogil=True)(fn)
     except RuntimeError:  # pragma: no cover - no writable cache location at all: compile in memory
         return njit(nogil=True)(fn)
-
-
-def workers() -> int:
-    """Threads for the kernels: the cores this process may use, at most two (the machine measured), and
-    at most ``OMP_NUM_THREADS`` when that is set (Dask's worker processes set it to 1: one core each)."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        n = os.cpu_count() or 1
-    omp = os.environ.get("OMP_NUM_THREADS", "")
-    if omp.isdigit() and int(omp) > 0:
-        n = min(n, int(omp))
-    return max(1, min(2, n))
-
-
-def balanced_ranges(starts: np.ndarray, parts: int) -> list[tuple[int, int]]:
-    """``parts`` contiguous ranges of the segments 0..len(starts) − 2, of about equal total length."""
-    n = len(starts) - 1
-    if parts <= 1 or n < 2:
-        return [(0, n)]
-    cuts = np.searchsorted(starts, starts[-1] * np.arange(1, parts) / parts)
-    bounds = np.unique(np.clip(np.concatenate([[0], cuts, [n]]), 0, n))
-    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-
-
-def even_ranges(n: int, parts: int) -> list[tuple[int, int]]:
-    """``parts`` contiguous ranges of 0..n of about equal length."""
-    step = max(1, -(-n // max(parts, 1)))
-    return [(a, min(n, a + step)) for a in range(0, n, step)] or [(0, 0)]
-
-
-def each_range(fn, ranges: list[tuple[int, int]]) -> list:
-    """[fn(a, b) for each range], on a thread each when there are several (the kernels release the GIL)."""
-    if len(ranges) < 2:
-        return [fn(a, b) for a, b in ranges]
-    with ThreadPoolExecutor(len(ranges)) as pool:
-        return list(pool.map(lambda ab: fn(*ab), ranges))

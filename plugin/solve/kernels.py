@@ -74,8 +74,9 @@ def _observation_wet(A, B, o0, o1, WeT):
 
 
 @jit
-def _point_pair_sums(Vinv, WeT, order, starts, bl, first, nb, tmax, p0, p1, blocks):
+def _point_pair_sums(Vinv, WeT, order, starts, bl, first, nb, tmax, p0, p1, blocks, oi, gp, Wg, rhs, seg):
     Y = np.empty((tmax, 3, 6))
+    g = Wg.shape[2]
     for p in range(p0, p1):
         s0, t = starts[p], starts[p + 1] - starts[p]
         for r in range(t):
@@ -84,6 +85,13 @@ def _point_pair_sums(Vinv, WeT, order, starts, bl, first, nb, tmax, p0, p1, bloc
                 v0, v1, v2 = Vinv[p, s, 0], Vinv[p, s, 1], Vinv[p, s, 2]
                 for u in range(6):
                     Y[r, s, u] = v0 * WeT[o, 0, u] + v1 * WeT[o, 1, u] + v2 * WeT[o, 2, u]
+            # the image's share of W_e V⁻¹ [gp | W_g]: Y_oᵀ [gp_p | W_g,p], while the point's rows are at hand
+            i = oi[o]
+            for u in range(6):
+                y0, y1, y2 = Y[r, 0, u], Y[r, 1, u], Y[r, 2, u]
+                rhs[i, u] += y0 * gp[p, 0] + y1 * gp[p, 1] + y2 * gp[p, 2]
+                for j in range(g):
+                    seg[i, u, j] += y0 * Wg[p, 0, j] + y1 * Wg[p, 1, j] + y2 * Wg[p, 2, j]
         f = first[p]
         for r in range(t):
             for c in range(t):
@@ -212,23 +220,29 @@ def point_sums(B, r, jx, jy, cam, order, starts, m: int, g: int, pool=None):
     return V, gp, Wg
 
 
-def pair_sums(Vinv, WeT, pt_order, pt_starts, track_pairs, n_blocks: int) -> np.ndarray:
-    """Σ over the point-sharing observation pairs (a, b) of each image-pair block of W_e,a V⁻¹ W_e,bᵀ (nb, 6, 6).
+def pair_sums(Vinv, WeT, pt_order, pt_starts, track_pairs, n_blocks: int, obs_image, gp, Wg, n_img: int):
+    """The point-sharing terms of the reduced system, point by point: (blocks, rhs, seg).
 
-    Point by point: V⁻¹ W_eᵀ of a point's observations once, then every pair of its track;
-    ``track_pairs`` = (block of each ordered pair, first pair of each point), ``BlockSchur._track_pairs``.
-    Each thread sums into its own blocks.
+    blocks (nb, 6, 6): Σ over the point-sharing observation pairs (a, b) of each image-pair block of
+    W_e,a V⁻¹ W_e,bᵀ; rhs (n, 6) and seg (n, 6, g): W_e V⁻¹ gp and W_e V⁻¹ W_g per image. V⁻¹ W_eᵀ of
+    a point's observations once, then every pair of its track and its [gp | W_g] rows (read once per
+    point, in order). ``track_pairs`` = (block of each ordered pair, first pair of each point),
+    ``BlockSchur._track_pairs``. Each thread sums into its own arrays.
     """
     bl, first = track_pairs
     tmax = int(np.max(np.diff(pt_starts), initial=1))
+    g = Wg.shape[2]
 
-    def one(p0: int, p1: int) -> np.ndarray:
-        out = np.zeros((n_blocks, 6, 6))
-        _point_pair_sums(Vinv, WeT, pt_order, pt_starts, bl, first, n_blocks, tmax, p0, p1, out)
+    def one(p0: int, p1: int):
+        out = (np.zeros((n_blocks, 6, 6)), np.zeros((n_img, 6)), np.zeros((n_img, 6, g)))
+        _point_pair_sums(Vinv, WeT, pt_order, pt_starts, bl, first, n_blocks, tmax, p0, p1, out[0], obs_image, gp, Wg,
+                         out[1], out[2])  # fmt: skip
         return out
 
     parts = each_range(one, balanced_ranges(first, workers()))
-    return parts[0] if len(parts) == 1 else sum(parts)
+    if len(parts) == 1:
+        return parts[0]
+    return tuple(sum(part[j] for part in parts) for j in range(3))
 
 
 def inverses3(V: np.ndarray) -> np.ndarray | None:
@@ -291,12 +305,12 @@ def owner_sums(J: np.ndarray, f: np.ndarray, owner, col: np.ndarray, n_owner: in
 
 
 @jit
-def _point_variance_terms(B, d, cols, c0, c1, Vinv, WeT, Wg, order, starts, oi, ne, y, qp):
+def _point_variance_terms(B, d, cols, c0, c1, Vinv, WeT, Wg, order, starts, oi, ne, p0, p1, y, qp):
     nc = c1 - c0
     g = Wg.shape[2]
     p = np.zeros((3, nc))
     vp = np.zeros((3, nc))
-    for pt in range(len(starts) - 1):
+    for pt in range(p0, p1):
         p[:] = 0.0
         for e in range(starts[pt], starts[pt + 1]):
             o = order[e]
@@ -324,14 +338,23 @@ def _point_variance_terms(B, d, cols, c0, c1, Vinv, WeT, Wg, order, starts, oi, 
 
 def point_variance_terms(B, d, cols, c0: int, c1: int, Vinv, WeT, Wg, pt_order, pt_starts, obs_image, y) -> np.ndarray:
     """For the columns c0:c1 of Z (d[o, a] in row 2o + a, column cols[a, o]): p = Jpᵀ Z per point, y −= W V⁻¹ p
-    in place (y (6n + g, c1 − c0): J_cᵀ Z), and pᵀ V⁻¹ p per column (returned), with no (3m, c) array."""
-    qp = np.zeros(c1 - c0)
+    in place (y (6n + g, c1 − c0): J_cᵀ Z), and pᵀ V⁻¹ p per column (returned), with no (3m, c) array.
+
+    Two threads over ranges of points; points of both write the same images' rows of y, so the second
+    range sums into its own y, added at the end."""
     ne = y.shape[0] - Wg.shape[2]
-    _point_variance_terms(
-        B, np.ascontiguousarray(d), np.ascontiguousarray(cols, dtype=np.int64), c0, c1, Vinv,
-        WeT, Wg, pt_order, pt_starts, obs_image, ne, y, qp,
-    )  # fmt: skip
-    return qp
+    d, cols = np.ascontiguousarray(d), np.ascontiguousarray(cols, dtype=np.int64)
+
+    def run(p0: int, p1: int):
+        mine = y if p0 == 0 else np.zeros_like(y)
+        qp = np.zeros(c1 - c0)
+        _point_variance_terms(B, d, cols, c0, c1, Vinv, WeT, Wg, pt_order, pt_starts, obs_image, ne, p0, p1, mine, qp)
+        return mine, qp
+
+    parts = each_range(run, balanced_ranges(pt_starts, workers()))
+    for mine, _ in parts[1:]:
+        y += mine
+    return sum((qp for _, qp in parts[1:]), parts[0][1])
 
 
 @jit

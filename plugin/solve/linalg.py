@@ -35,6 +35,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import RankDeficientError
+from ..threads import each_range, even_ranges, spare_threads
 from .cholmod import BACKEND as _CHOLMOD_BACKEND
 from .cholmod import NotPositiveDefinite
 from .cholmod import analyze as _cholmod_analyze
@@ -64,33 +65,47 @@ DENSE_MAX = 600  # dense LAPACK up to here; above, the supernodal Cholesky (2412
 DENSE_INVERSE_MAX = 8000  # dense LAPACK inverse up to here (tested to 12 000; crashed at 16 500, see spd_inverse)
 _CHUNK = 1 << 15  # rows per chunk of ``segment_sum`` (bounds the temporaries)
 _BLAS_SERIAL = 1 << 18  # m·n·k of one BLAS call kept below OpenBLAS's threading threshold (see ``tdot``)
+_BLAS_SPLIT = 1 << 22  # multiply-adds of a stacked product worth the second thread (its start: about 0.1 ms)
 
 
 def _stacked(a: np.ndarray, b: np.ndarray, transpose_a: bool) -> np.ndarray:
-    """(aᵀ or a) @ b in pieces along the long axis, each piece one small BLAS call (see ``tdot``)."""
+    """(aᵀ or a) @ b in pieces along the long axis, each piece one small BLAS call (see ``tdot``); large
+    products share their pieces between the kernels' threads (``threads.spare_threads``)."""
     if b.ndim == 1:
         return _stacked(a, b[:, None], transpose_a)[:, 0]
     K = a.shape[0]
-    width = a.shape[1] * b.shape[1] if transpose_a else a.shape[1] * b.shape[1]
+    width = a.shape[1] * b.shape[1]
     step = max(16, _BLAS_SERIAL // max(width, 1) - 1)
     p = K // step
     head = p * step
+    threads = spare_threads() if p >= 2 and K * width >= _BLAS_SPLIT else 1
     if transpose_a:
-        out = a[head:].T @ b[head:]
-        if p:
-            out = out + np.matmul(a[:head].reshape(p, step, -1).transpose(0, 2, 1), b[:head].reshape(p, step, -1)).sum(
+
+        def pieces(i0: int, i1: int) -> np.ndarray:
+            sa, sb = a[i0 * step : i1 * step], b[i0 * step : i1 * step]
+            return np.matmul(sa.reshape(i1 - i0, step, -1).transpose(0, 2, 1), sb.reshape(i1 - i0, step, -1)).sum(
                 axis=0
             )
+
+        out = a[head:].T @ b[head:]
+        for part in each_range(pieces, even_ranges(p, threads)) if p else ():
+            out = out + part
         return out
     out = np.empty((K, b.shape[1]))
+
+    def rows(i0: int, i1: int) -> None:
+        out[i0 * step : i1 * step] = np.matmul(a[i0 * step : i1 * step].reshape(i1 - i0, step, -1), b).reshape(
+            (i1 - i0) * step, -1
+        )
+
     if p:
-        out[:head] = np.matmul(a[:head].reshape(p, step, -1), b).reshape(head, -1)
+        each_range(rows, even_ranges(p, threads))
     out[head:] = a[head:] @ b
     return out
 
 
 def tdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """aᵀ b for tall a (K × p), b (K × q or K,), single-threaded BLAS.
+    """aᵀ b for tall a (K × p), b (K × q or K,), by single-threaded BLAS calls.
 
     OpenBLAS threads a call once m·n·k passes about 2.6e5; for these tall-skinny
     products its second thread gains nothing and keeps spinning afterwards,
@@ -861,13 +876,18 @@ class BlockSchur:
             if lam > 0:
                 d = np.arange(6)
                 blocks[st.diag_block[:, None], d, d] += lam * self.Uee[:, d, d]
-            blocks -= kernels.pair_sums(Vinv, self.WeT, st.pt_order, st.pt_starts, self._track_pairs(), len(blocks))
+            # W_e V⁻¹ W_eᵀ, W_e V⁻¹ gp and W_e V⁻¹ W_g in one pass over the points
+            args = (st.pt_order, st.pt_starts, self._track_pairs(), len(blocks), st.obs_image, self.gp, self.Wg, n)
+            pairs, we_gp, we_wg = kernels.pair_sums(Vinv, self.WeT, *args)
+            blocks -= pairs
+            rhs_e -= we_gp
+            seg -= we_wg
         if lam > 0 and g:
             Sgg[np.diag_indices(g)] += lam * np.diagonal(self.Ugg)
-        # W_e V⁻¹ [gp | W_g] and W_gᵀ V⁻¹ [gp | W_g], in pieces of columns of W_g (at most 64 MB each); the
-        # pieces go into one buffer kept on the structure (fresh arrays of this size cost page faults each call)
+        # W_gᵀ V⁻¹ [gp | W_g], in pieces of columns of W_g (at most 64 MB each); the pieces go into one buffer
+        # kept on the structure (fresh arrays of this size cost page faults each call)
         step = max(1, min(g, (1 << 23) // max(3 * m, 1)))
-        for c0 in range(0, max(g, 1), step):
+        for c0 in range(0, g, step):
             c1 = min(g, c0 + step)
             lead = 1 if c0 == 0 else 0  # V⁻¹ gp rides along with the first piece
             Z = st.scratch((m, 3, lead + c1 - c0))
@@ -875,16 +895,10 @@ class BlockSchur:
                 np.matmul(Vinv, self.gp[:, :, None], out=Z[:, :, :1])
             if c1 > c0:
                 np.matmul(Vinv, self.Wg[:, :, c0:c1], out=Z[:, :, lead:])
-            if g:
-                wz = tdot(self.Wg.reshape(-1, g), Z.reshape(3 * m, -1))  # (g, lead + c)
-                if lead:
-                    rhs_g -= wz[:, 0]
-                Sgg[:, c0:c1] -= wz[:, lead:]
-            if n:
-                wz = kernels.image_we_products(self.WeT, st.obs_point, st.img_order, st.img_starts, Z)
-                if lead:
-                    rhs_e -= wz[:, :, 0]
-                seg[:, :, c0:c1] -= wz[:, :, lead:]
+            wz = tdot(self.Wg.reshape(-1, g), Z.reshape(3 * m, -1))  # (g, lead + c)
+            if lead:
+                rhs_g -= wz[:, 0]
+            Sgg[:, c0:c1] -= wz[:, lead:]
         src = np.concatenate([blocks.ravel(), seg.ravel(), Sgg.ravel()])
         S = sp.csr_matrix((src[st.gather], st.indices, st.indptr), shape=(st.n, st.n))
         return S, np.concatenate([rhs_e.ravel(), rhs_g])
