@@ -19,7 +19,7 @@ ALLOWED = {
     "quality": {"model", "solve", "quality"},
     "report": {"model", "solve", "quality", "report"},
 }
-SHARED = {"errors", "atomic", "memory", "progress", "compiled"}
+SHARED = {"errors", "atomic", "memory", "progress", "compiled", "threads"}
 
 
 def _imports(path: Path, package: str) -> set[str]:

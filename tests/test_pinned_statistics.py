@@ -261,3 +261,23 @@ def test_ground_effect_of_each_ap(case):
         scale = np.max(np.abs(pts))
         np.testing.assert_allclose(got[row].ravel(), pts, rtol=0, atol=1e-6 * scale + 1e-12, err_msg=name)
     assert max(np.abs(g).max() for g in got) > 1e-3  # m: the effects compared are not all negligible
+
+
+def test_rank_one_t_is_the_pseudo_inverse_form_with_an_off_range_residual():
+    """Rank-one residual cofactor blocks whose direction is nearly an axis, and residuals with a round-off
+    component off that direction: T must stay vᵀ Q_vv⁺ v (numpy's pinv), which a per-coordinate w² is not."""
+    from orthoap.quality.blunders import _rank_one_t
+
+    rng = np.random.default_rng(3)
+    k = 50
+    ang = rng.choice([0.0, np.pi / 2], k) + rng.uniform(-1e-4, 1e-4, k)  # near the x or the y axis
+    u = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    lam = rng.uniform(0.05, 0.9, k)
+    q = lam[:, None, None] * u[:, :, None] * u[:, None, :]
+    perp = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    v = rng.normal(size=k)[:, None] * u + 1e-9 * perp  # off the range by round-off
+    want = np.array([v[i] @ np.linalg.pinv(q[i], rcond=1e-9, hermitian=True) @ v[i] for i in range(k)])
+    np.testing.assert_allclose(_rank_one_t(q, v), want, rtol=1e-9)
+    r = np.diagonal(q, axis1=1, axis2=2)
+    w2 = np.max(v**2 / r, axis=1)  # the per-coordinate form: far off where the small diagonal is round-off
+    assert np.max(np.abs(w2 / want - 1)) > 1e-3

@@ -67,6 +67,10 @@ class GroundShifts:
     def __getitem__(self, k: int) -> np.ndarray:
         return self.cross[k] * self.scale[k]
 
+    def at(self, k: int, points, axis=slice(None)) -> np.ndarray:
+        """Item k at ``points`` (a mask or indices) and ``axis`` only: (len, 3) or (len,) without the whole array."""
+        return self.cross[k][points, axis] * self.scale[k]
+
     def __iter__(self):
         return (self[k] for k in range(len(self)))
 
@@ -112,7 +116,7 @@ def tie_points(blk) -> np.ndarray:
     return tie
 
 
-def _stats_of(shift: np.ndarray, points) -> dict:
+def _stats_of(shift: np.ndarray, points=slice(None)) -> dict:
     """``{rms, max}`` per axis of one AP's shifts (n_pt, 3) over ``points`` (a mask or indices)."""
     rows = np.ascontiguousarray(shift[points].T)  # (3, n): each axis reduced as one contiguous row
     if not rows.shape[1]:
@@ -146,8 +150,7 @@ def ap_effects(res: AdjustmentResult, indices: list[tuple[int, str, int]]) -> li
     tie = tie_points(blk)
     out = []
     for k, (j, name, _) in enumerate(indices):
-        s = shifts[k]  # one AP's (n_pt, 3) at a time
-        g = dict(_stats_of(s, tie), check=_stats_of(s, blk.check_point))
+        g = dict(_stats_of(shifts.at(k, tie)), check=_stats_of(shifts.at(k, blk.check_point)))
         out.append(
             {
                 "camera": blk.cameras[j].name,

@@ -43,9 +43,26 @@ def w_test(res: AdjustmentResult, q: np.ndarray | None = None) -> tuple[np.ndarr
     inv[ok, 1, 1] = q[ok, 0, 0] / det[ok]
     inv[ok, 0, 1] = inv[ok, 1, 0] = -q[ok, 0, 1] / det[ok]
     t = np.einsum("ka,kab,kb->k", v, inv, v)
-    # nearly rank-one blocks (e.g. x-parallax of two-ray points): test the determinable coordinate only
-    t = np.where(ok, t, np.max(w**2, axis=1))
+    # nearly rank-one blocks (e.g. the x-parallax of two-ray points): vᵀ Q_vv⁺ v, the pseudo-inverse's form
+    # (uᵀv)² / λ with λ, u the larger eigenvalue and its unit eigenvector. It reads only the determinable
+    # combination of the two coordinates: the other one's residual is round-off, which a per-coordinate w
+    # divides by a vanishing r
+    t = np.where(ok, t, _rank_one_t(q, v))
     return w, t
+
+
+def _rank_one_t(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(uᵀv)² / λ per 2 × 2 block of q (k, 2, 2): λ its larger eigenvalue, u the unit eigenvector (0 where λ ≤ 0)."""
+    a, b, c = q[:, 0, 0], q[:, 0, 1], q[:, 1, 1]
+    lam = 0.5 * (a + c) + np.hypot(0.5 * (a - c), b)
+    # (λ − c, b) or (b, λ − a): the one with the larger first (second) entry, for a stable direction
+    first = a >= c
+    ux = np.where(first, lam - c, b)
+    uy = np.where(first, b, lam - a)
+    norm = np.hypot(ux, uy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        proj = (ux * v[:, 0] + uy * v[:, 1]) / norm
+        return np.where((lam > 0) & (norm > 0), proj**2 / lam, 0.0)
 
 
 def critical_value(alpha0: float) -> float:

@@ -121,7 +121,7 @@ def _fit_columns(dz: np.ndarray, design: tuple | None, R: float) -> list[dict]:
     if design is None:
         return [{"amplitude": None, "sigma": None, "n": int(n)} for _ in range(K)]
     A, As, scale, N_inv = design
-    coef_s, *_ = np.linalg.lstsq(As, dz, rcond=None)
+    coef_s = N_inv @ (As.T @ dz)  # the conditioned normal equations: As has unit-order columns (≤ 4 of them)
     coef = coef_s * scale[:, None]
     resid = dz - A @ coef
     ss = np.einsum("ik,ik->k", resid, resid)
@@ -198,7 +198,7 @@ def per_ap_dome(res: AdjustmentResult, geometry: tuple[np.ndarray, float] | None
     shifts = ground_shifts(res, [i for _, _, i in idx], np.ones(len(idx)))  # per unit b_k
     tie = _tie(blk)
     centre, R = dome_geometry(blk) if geometry is None else geometry
-    fits = fit_domes(blk.X[tie, :2], [shifts[k][tie, 2] for k in range(len(idx))], centre, R)
+    fits = fit_domes(blk.X[tie, :2], [shifts.at(k, tie, 2) for k in range(len(idx))], centre, R)
     out = []
     for (j, name, _), f in zip(idx, fits):
         cam = blk.cameras[j]

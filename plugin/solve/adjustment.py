@@ -38,6 +38,7 @@ from .normal_equations import (
     checked_first_step,
     damped_step,
     name_rank_defect,
+    noted_step,
     observation_weights,
     weighted_cost,
 )
@@ -238,7 +239,7 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
                     except RankDeficientError:
                         gn = checked = None
                     gauss_newton = gn is not None
-                    dc, dp = gn if gn is not None else damped_step(normal, lam, opt.solver)
+                    dc, dp = noted_step(normal, 0.0, *gn) if gn is not None else damped_step(normal, lam, opt.solver)
                 else:
                     dc, dp = damped_step(normal, lam, opt.solver)
             except RankDeficientError:

@@ -51,6 +51,7 @@ __all__ = [
     "Workspace",
     "build_normal_equations",
     "damped_step",
+    "noted_step",
     "undamped_reduced",
     "checked_rank",
     "checked_first_step",
@@ -575,6 +576,12 @@ def damped_step(ne: NormalEquations, lam: float, method: str) -> tuple[np.ndarra
         S, rhs = ne.reduced(lam, Vinv)
         dc = ne.factor(S, method).solve(rhs)
         dp = ne.back(dc, Vinv)
+    return noted_step(ne, lam, dc, dp)
+
+
+def noted_step(ne: NormalEquations, lam: float, dc: np.ndarray, dp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The step (δc, δp) at damping ``lam`` as ``damped_step`` returns it: zero where its predicted cost
+    reduction is at the rounding level of the cost, and noted on ``ne`` for the retries after a rejection."""
     pred = float(dc @ ne.gc) + float(np.sum(dp * ne.gp))
     if pred <= 4 * np.finfo(float).eps * ne.cost:  # the rounding level of a pairwise sum of squares
         dc, dp = np.zeros_like(dc), np.zeros_like(dp)
