@@ -967,16 +967,14 @@ class BlockSchur:
         return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
     def _camera_rows_of(self, obs: np.ndarray) -> np.ndarray:
-        """``camera_rows`` of ``obs``; for one camera with every observation, both rows by one 0/1 product."""
+        """``camera_rows`` of ``obs``; for one camera with every observation, its rows scattered into place."""
         cb = self.cams[0] if len(self.cams) == 1 else None
         if cb is None or len(cb.obs) != len(self.B) or cb.g != self.st.n_glob or cb.col != 0:
             return self.camera_rows(obs)
-        g, wx = cb.g, len(cb.cx)
-        sel = np.zeros((wx + len(cb.cy), 2 * g))
-        sel[np.arange(wx), cb.cx] = 1.0
-        sel[wx + np.arange(len(cb.cy)), g + cb.cy] = 1.0
-        rows = np.concatenate([cb.jx.take(obs, axis=0), cb.jy.take(obs, axis=0)], axis=1)  # cb.obs: every index
-        return sdot(rows, sel).reshape(len(obs), 2, g)
+        out = np.zeros((len(obs), 2, cb.g))
+        out[:, 0, cb.cx] = cb.jx.take(obs, axis=0)  # cb.obs: every index, so rows by observation
+        out[:, 1, cb.cy] = cb.jy.take(obs, axis=0)
+        return out
 
     def _cofactor_shared(self, Q, pairs: bool) -> dict:
         """What every point range reads: [Q_ii | Q_ig] per image (n, 6, 6 + g), Q_eg, Q_gg and, for
