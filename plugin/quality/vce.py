@@ -429,7 +429,10 @@ def estimate_variance_components(
             break
         one_step, polish = None, settled
         if settled:  # settled after a one-step or linearised round: a full adjustment at these weights (next round)
-            current = res.block if model is None else _leave(model, current)
+            if model is not None:  # its normal equations go to the pool; the round's factor (S, L) goes too
+                current, res = _leave(model, current), replace(res, precision=None)
+            else:
+                current = res.block
             model = None
             continue
         # re-weight; the input's σ stay with ``first``
@@ -444,7 +447,7 @@ def estimate_variance_components(
             model = None
         if model is not None:  # the state stays the model's; the step is taken when the rounds leave it
             if k + 1 == opt.max_rounds:
-                current, model = _leave(model, current), None
+                current, model, res = _leave(model, current), None, replace(res, precision=None)
             continue
         res = replace(res, precision=None)  # this round's normal equations go before the next round's are built
         if k + 1 < opt.max_rounds:

@@ -293,6 +293,7 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
         same = ws.recall(state)
         if same is None:
             ws.release()  # the previous normal equations are this loop's alone: free them before the next
+            checked = None  # and their factor (S and L), which the new ones replace
             same = build_normal_equations(state, layout, w, ws)
         if same is not normal:
             normal, checked = same, None
