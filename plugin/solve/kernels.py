@@ -30,6 +30,7 @@ __all__ = [
     "owner_sums",
     "point_variance_terms",
     "point_cross_terms",
+    "track_sums",
 ]
 
 
@@ -103,6 +104,41 @@ def _point_pair_sums(Vinv, WeT, order, starts, bl, first, nb, tmax, p0, p1, bloc
                     y0, y1, y2 = Y[r, 0, u], Y[r, 1, u], Y[r, 2, u]
                     for v in range(6):
                         blocks[q, u, v] += y0 * WeT[ob, 0, v] + y1 * WeT[ob, 1, v] + y2 * WeT[ob, 2, v]
+
+
+@jit
+def _track_sums(Qb, bl, first, starts, p0, p1, YT, X, Qpp):
+    lo = starts[p0]
+    for p in range(p0, p1):
+        s0, t, f = starts[p] - lo, starts[p + 1] - starts[p], first[p]
+        for r in range(t):
+            for c in range(t):
+                q = bl[f + r * t + c]
+                for u in range(6):
+                    for j in range(3):
+                        acc = 0.0
+                        for v in range(6):
+                            acc += Qb[q, u, v] * YT[s0 + c, j, v]
+                        X[s0 + r, u, j] += acc
+        for r in range(t):
+            for a in range(3):
+                for j in range(3):
+                    acc = 0.0
+                    for u in range(6):
+                        acc += YT[s0 + r, a, u] * X[s0 + r, u, j]
+                    Qpp[p - p0, a, j] += acc
+
+
+def track_sums(Qb, track_pairs, pt_starts, p0: int, p1: int, YT: np.ndarray, Qpp: np.ndarray) -> np.ndarray:
+    """For the points p0..p1 (observations in point order, local rows of YT (c, 3, 6) = (V⁻¹ W_eᵀ)ᵀ per
+    observation): X_o = Σ_b Q[i_o, i_b] Y_bᵀ over the observations b of o's point (c, 6, 3), returned, and
+    Qpp (p1 − p0, 3, 3) += Σ_o Y_o X_o in place. ``Qb``: the image-pair blocks and their transposes
+    (``BlockSchur._block_cofactors``), ``track_pairs`` their index per observation pair
+    (``BlockSchur._track_pairs``). One thread: the caller runs ranges on threads."""
+    bl, first = track_pairs
+    X = np.zeros((len(YT), 6, 3))
+    _track_sums(Qb, bl, first, pt_starts, p0, p1, np.ascontiguousarray(YT), X, Qpp)
+    return X
 
 
 @jit

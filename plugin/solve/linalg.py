@@ -1014,21 +1014,18 @@ class BlockSchur:
         st = self.st
         n, g = (st.n_img if st.eo else 0), st.n_glob
         out = self._range_basics(Vinv, p0, p1)
-        obs, loc, t, Yg = out["obs"], out["loc"], out["t"], out["Yg"]
+        obs, loc, Yg = out["obs"], out["loc"], out["Yg"]
         lo, hi = int(st.pt_starts[p0]), int(st.pt_starts[p1])
         pstart = st.pt_starts[p0 : p1 + 1] - lo
         V = Vinv[p0:p1]
         out.update(Qpp=V.copy(), X=None, Cg=None, B=self.B.take(obs, axis=0), A=None)
         if n and hi > lo:
-            bl, first = pairs
-            e0, e1 = int(first[p0]), int(first[p1])
+            from . import kernels
+
             out["A"] = self.A.take(obs, axis=0)  # gathered once for Y and the point terms (W_eᵀ = Bᵀ A)
             YT = np.matmul(np.matmul(V.take(loc, axis=0), _t(out["B"])), out["A"])  # (c, 3, 6)
-            tk = np.repeat(t, t)
-            runs = np.concatenate([[0], np.cumsum(tk)])  # each observation: t pairs, its track's observations
-            src = np.arange(e1 - e0) - np.repeat(runs[:-1] - pstart[loc], tk)
-            out["X"] = _bsr_dot(sh["Qb"].take(bl[e0:e1], axis=0), src, runs, _t(YT))
-            out["Qpp"] += _bsr_dot(YT, np.arange(hi - lo), pstart, out["X"])
+            # X and Σ_o Y_o X_o per point by a compiled loop over the track pairs: no gathered pair blocks
+            out["X"] = kernels.track_sums(sh["Qb"], pairs, st.pt_starts, p0, p1, YT, out["Qpp"])
         if g:
             mc = p1 - p0
             qyT = sdot(_t(Yg).reshape(-1, g), sh["Qgg"]).reshape(mc, 3, g)  # (Q_gg Y_g)ᵀ, Q_gg symmetric
