@@ -277,4 +277,6 @@ def test_vce_first_round_factorises_once_less_with_the_same_figures(adjusted, mo
     for a, b in zip(kept.rounds, again.rounds):
         assert a["factors"] == pytest.approx(b["factors"], rel=1e-9)
     for a, b in zip(kept.groups, again.groups):
-        assert a["group"] == b["group"] and a["sigma_hat"] == pytest.approx(b["sigma_hat"], rel=1e-9)
+        assert a["group"] == b["group"] and (a["sigma_hat"] is None) == (b["sigma_hat"] is None)
+        if a["sigma_hat"] is not None:  # groups with too small a redundancy share are not estimated
+            assert a["sigma_hat"] == pytest.approx(b["sigma_hat"], rel=1e-9)
