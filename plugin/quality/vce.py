@@ -29,12 +29,13 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
 from ..model.block import Block
 from ..solve.adjustment import AdjustmentResult, AdjustOptions, adjust, covariance, gauss_newton_step
-from ..solve.linalg import inv3
+from ..solve.linalg import inv3, scaled_solve
 from ..solve.normal_equations import (
     NormalEquations,
     Workspace,
@@ -288,12 +289,15 @@ def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws
     if res.block.prior_image.size:
         res = covariance(res, aopt)
         return res, group_estimates(res, masks), None, None
-    normal = res.precision.normal if res.precision is not None else None  # one step back (REUSE_STEP_SIGMA)
-    checked = res.precision.checked if normal is not None else None  # its undamped factor, if the last step had it
+    prec = res.precision
+    normal = prec.normal if prec is not None else None  # one step back (REUSE_STEP_SIGMA)
+    # its V⁻¹, and its undamped factor if the last step had it
+    Vinv, checked = (prec.Vinv, prec.checked) if normal is not None else (None, None)
     if normal is None:
         normal = build_normal_equations(res.block, res.layout, observation_weights(res.block, res.sigma_ref), ws)
         ws.last = None  # only the structure is shared between rounds
-    Vinv = res.precision.Vinv if checked is not None and res.precision.Vinv is not None else inv3(normal.V)
+    if Vinv is None:
+        Vinv = inv3(normal.V)
     res = replace(
         res,
         precision=Precision(res.layout, res.sigma0, normal, Vinv=Vinv, point_ids=res.block.point_ids, checked=checked),
@@ -301,12 +305,8 @@ def _round_estimates(res: AdjustmentResult, masks: dict, aopt: AdjustOptions, ws
     if not res.layout.n:
         res = covariance(res, aopt)
         return res, group_estimates(res, masks), None, None
-    if checked is not None:  # the factor of diag(s) S diag(s): S⁻¹ z = s · f⁻¹(s · z)
-        f, scale = checked[1]
-        col = scale[:, None]
-
-        def qdot(z: np.ndarray) -> np.ndarray:
-            return (col if z.ndim == 2 else scale) * f.solve((col if z.ndim == 2 else scale) * z)
+    if checked is not None:  # the factor of diag(s) S diag(s)
+        qdot = partial(scaled_solve, *checked[1])
     else:
         S, _ = normal.reduced(0.0, Vinv)
         qdot = normal.factor(S, aopt.solver).solve

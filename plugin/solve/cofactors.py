@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from .linalg import DENSE_INVERSE_MAX, Factor, factor, serial_blas, spd_inverse
+from .linalg import DENSE_INVERSE_MAX, Factor, factor, scaled_solve, serial_blas, spd_inverse
 
 __all__ = ["Cofactors", "DenseCofactors", "SelectedCofactors", "cofactor_matrix", "selected_inverse", "SELECTED_MIN"]
 
@@ -165,10 +165,7 @@ class SelectedCofactors:
         return self.dot(e).T
 
     def dot(self, y: np.ndarray) -> np.ndarray:
-        if self.scale is None:
-            return self.factor.solve(y)
-        s = self.scale if np.ndim(y) == 1 else self.scale[:, None]
-        return s * self.factor.solve(s * y)
+        return scaled_solve(self.factor, self.scale, y)
 
     def dense(self) -> np.ndarray:
         return _rescaled(self.factor.inverse(), self.scale)

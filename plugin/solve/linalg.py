@@ -56,6 +56,7 @@ __all__ = [
     "segment_sum",
     "spd_inverse",
     "serial_blas",
+    "scaled_solve",
     "point_blocks",
     "structured",
     "CameraBlock",
@@ -248,6 +249,14 @@ class Factor:
         with ThreadPoolExecutor(max(1, min(2, os.cpu_count() or 1))) as pool:  # CHOLMOD releases the GIL
             list(pool.map(columns, range(0, self.n, chunk)))
         return out
+
+
+def scaled_solve(f: Factor, scale: np.ndarray | None, y: np.ndarray) -> np.ndarray:
+    """S⁻¹ y from ``f``, a factor of diag(s) S diag(s) (of S itself when ``scale`` is None); y (n,) or (n, k)."""
+    if scale is None:
+        return f.solve(y)
+    s = scale if np.ndim(y) == 1 else scale[:, None]
+    return s * f.solve(s * y)
 
 
 @contextmanager
@@ -893,8 +902,7 @@ class BlockSchur:
             Z = st.scratch((m, 3, lead + c1 - c0))
             if lead:
                 np.matmul(Vinv, self.gp[:, :, None], out=Z[:, :, :1])
-            if c1 > c0:
-                np.matmul(Vinv, self.Wg[:, :, c0:c1], out=Z[:, :, lead:])
+            np.matmul(Vinv, self.Wg[:, :, c0:c1], out=Z[:, :, lead:])
             wz = tdot(self.Wg.reshape(-1, g), Z.reshape(3 * m, -1))  # (g, lead + c)
             if lead:
                 rhs_g -= wz[:, 0]

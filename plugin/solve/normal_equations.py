@@ -39,7 +39,17 @@ from ..model.collinearity import (
 )
 from .layout import Layout
 from .light_rows import LightCofactors, light_rows, local_cofactors
-from .linalg import BlockSchur, Factor, SchurStructure, factor, point_blocks, rank_check, schur_structure, structured
+from .linalg import (
+    BlockSchur,
+    Factor,
+    SchurStructure,
+    factor,
+    point_blocks,
+    rank_check,
+    scaled_solve,
+    schur_structure,
+    structured,
+)
 
 __all__ = [
     "Weights",
@@ -621,7 +631,7 @@ def checked_first_step(ne: NormalEquations, layout: Layout, tol: float, method: 
     f, s = checked  # f factors diag(s) S diag(s), unit diagonal
     if f.min_pivot() < 1e-4:
         return None, (S, checked)
-    dc = s * f.solve(s * rhs)
+    dc = scaled_solve(f, s, rhs)
     return (dc, ne.back(dc, Vinv)), (S, checked)
 
 
