@@ -9,7 +9,6 @@ paths below, and nothing is imported until asked for.
 from __future__ import annotations
 
 import importlib
-import importlib.abc
 import importlib.util
 import sys
 
@@ -74,8 +73,11 @@ def _target(name: str) -> str | None:
     return None
 
 
-class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
-    """Finder and loader of the old paths: the loader hands back the module at the new path."""
+class _MovedModules:
+    """Finder and loader of the old paths: the loader hands back the module at the new path.
+
+    The import protocol by its methods, without importlib.abc's base classes (they import
+    importlib.resources: 35 ms of every start)."""
 
     def find_spec(self, name, path=None, target=None):
         new = _target(name) if name.startswith("orthoap.") else None

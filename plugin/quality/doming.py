@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..solve.adjustment import AdjustmentResult, AdjustOptions, adjust
+from .hull import hull_area
 
 __all__ = [
     "MIN_CHECK",
@@ -56,17 +57,12 @@ def _tie(blk) -> np.ndarray:
 
 
 def footprint_radius(xy: np.ndarray) -> float:
-    """R = √(area / π) of the convex hull of plan positions (n, 2)."""
-    from scipy.spatial import ConvexHull, QhullError
-
+    """R = √(area / π) of the convex hull of plan positions (n, 2); NaN for fewer than three, collinear or non-finite ones."""
     xy = np.asarray(xy, float)
-    if len(xy) < 3:
+    if len(xy) < 3 or not np.isfinite(xy).all():
         return float("nan")
-    try:
-        area = ConvexHull(xy).volume  # the 2-D "volume" is the area
-    except (QhullError, ValueError):
-        return float("nan")
-    return float(np.sqrt(area / np.pi))
+    area = hull_area(xy)
+    return float(np.sqrt(area / np.pi)) if area > 0 else float("nan")
 
 
 def dome_geometry(blk) -> tuple[np.ndarray, float]:
