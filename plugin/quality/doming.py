@@ -57,7 +57,8 @@ def _tie(blk) -> np.ndarray:
 
 
 def footprint_radius(xy: np.ndarray) -> float:
-    """R = √(area / π) of the convex hull of plan positions (n, 2); NaN for fewer than three, collinear or non-finite ones."""
+    """R = √(area / π) of the convex hull of plan positions (n, 2); NaN for fewer than three points, or
+    collinear or non-finite ones."""
     xy = np.asarray(xy, float)
     if len(xy) < 3 or not np.isfinite(xy).all():
         return float("nan")

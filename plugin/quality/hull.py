@@ -18,7 +18,8 @@ def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _candidates(xy: np.ndarray) -> np.ndarray:
-    """Indices of the points not strictly inside the polygon of the extreme points (a superset of the hull's vertices)."""
+    """Indices of the points not strictly inside the polygon of the extreme points (a superset of the
+    hull's vertices)."""
     t = np.arange(_DIRECTIONS) * (2 * np.pi / _DIRECTIONS)
     xyT = np.ascontiguousarray(xy.T)  # (2, n): the products below come out (directions, n), reduced along n
     ext = np.unique(np.argmax(np.stack([np.cos(t), np.sin(t)], 1) @ xyT, axis=1))  # extreme in each direction
