@@ -148,8 +148,11 @@ def test_ap_point_cross_cofactors_from_the_blocks_equal_the_sparse_w_product(mon
     prec = res.precision
     rows = [i for _, _, i in ap_indices(res)]
     fast = prec.point_cross_cofactors(rows)
-    assert not fast.flags.writeable and prec.point_cross_cofactors(rows) is fast  # kept for the next caller
     qw = (prec.normal.W.T @ prec.Qcc.dense()[rows].T).T.reshape(len(rows), -1, 3)
     ref = -np.einsum("kpa,pab->kpb", qw, prec.Vinv)
     np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
     assert prec.point_cross_cofactors(rows[:2]).shape == (2,) + ref.shape[1:]
+    # by ranges of points (11: ranges that split the compiled loop's chunks and the two threads' shares)
+    parts = list(prec.point_cross_chunks(rows, 11))
+    assert [p0 for p0, _, _ in parts] == list(range(0, res.block.n_points, 11))
+    np.testing.assert_allclose(np.concatenate([c for _, _, c in parts], axis=1), fast, rtol=1e-12, atol=0)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..solve.adjustment import AdjustmentResult
+from .ap_cross import ap_cross, available
 
 __all__ = [
     "image_effect",
@@ -54,7 +55,8 @@ def image_effect(cam, name: str, value: float, sigma0: float) -> dict:
 class GroundShifts:
     """δX per AP, each made when it is read: item k (n_pt, 3) is the points without AP k minus with it.
 
-    ``cross`` (n_rows, n_pt, 3): the cofactors Q_kp (read-only, kept by the precision); ``scale`` (n_rows,):
+    ``cross`` (n_rows, n_pt, 3): the cofactors Q_kp (made for this object: the figures of the
+    analysis come from ``ap_cross`` instead, which never holds them whole); ``scale`` (n_rows,):
     −b̂_k / Q_kk. One AP's array at a time: all of grun44's are 160 MB at 3200 images.
     """
 
@@ -139,24 +141,27 @@ def ap_values(blk, indices: list[tuple[int, str, int]]) -> np.ndarray:
 def ap_effects(res: AdjustmentResult, indices: list[tuple[int, str, int]]) -> list[dict]:
     """Per AP (camera, name, reduced index): image effect, ground effect on tie and check points.
 
-    The shifts themselves: ``ground_shifts(res, rows, ap_values(...))[k]`` (the same cofactors, kept).
+    The shifts themselves: ``ground_shifts(res, rows, ap_values(...))[k]``; their statistics here come from
+    ``ap_cross``, which reads the cofactors a few APs at a time.
     """
     blk = res.block
     if not indices:
         return []
     rows = [i for _, _, i in indices]
     values = ap_values(blk, indices)
-    shifts = ground_shifts(res, rows, values)
-    tie = tie_points(blk)
+    if available(res):
+        ground = ap_cross(res, rows).effects
+    else:  # no cofactors: every shift is zero
+        zero = np.zeros((blk.n_points, 3))
+        ground = [dict(_stats_of(zero[tie_points(blk)]), check=_stats_of(zero[blk.check_point])) for _ in rows]
     out = []
     for k, (j, name, _) in enumerate(indices):
-        g = dict(_stats_of(shifts.at(k, tie)), check=_stats_of(shifts.at(k, blk.check_point)))
         out.append(
             {
                 "camera": blk.cameras[j].name,
                 "name": name,
                 "image_effect": image_effect(blk.cameras[j], name, float(values[k]), res.sigma0),
-                "ground_effect": g,
+                "ground_effect": ground[k],
             }
         )
     return out

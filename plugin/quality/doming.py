@@ -190,17 +190,14 @@ def per_ap_dome(res: AdjustmentResult, geometry: tuple[np.ndarray, float] | None
     ]
     if not idx or res.precision is None or res.precision.normal is None or res.cofactors is None:
         return []
-    from .ap_effect import ground_shifts
+    from .ap_cross import ap_cross
 
-    shifts = ground_shifts(res, [i for _, _, i in idx], np.ones(len(idx)))  # per unit b_k
-    tie = _tie(blk)
-    centre, R = dome_geometry(blk) if geometry is None else geometry
-    fits = fit_domes(blk.X[tie, :2], [shifts.at(k, tie, 2) for k in range(len(idx))], centre, R)
+    domes = ap_cross(res, [i for _, _, i in idx], geometry).domes  # per unit b_k
     out = []
-    for (j, name, _), f in zip(idx, fits):
+    for (j, name, _), a in zip(idx, domes):
         cam = blk.cameras[j]
         value = float(cam.ap_values[cam.ap.names.index(name)])
-        per = f["amplitude"]
+        per = float(a) if np.isfinite(a) else None
         out.append(
             {
                 "camera": cam.name,

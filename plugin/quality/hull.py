@@ -11,6 +11,7 @@ import numpy as np
 __all__ = ["convex_hull", "hull_area"]
 
 _DIRECTIONS = 64
+_CHUNK = 16384  # points per (directions × points) product: 8 MB
 
 
 def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -19,21 +20,33 @@ def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
 
 def _candidates(xy: np.ndarray) -> np.ndarray:
     """Indices of the points not strictly inside the polygon of the extreme points (a superset of the
-    hull's vertices)."""
+    hull's vertices). In chunks of ``_CHUNK`` points: the (directions × points) products stay small."""
+    n = len(xy)
     t = np.arange(_DIRECTIONS) * (2 * np.pi / _DIRECTIONS)
-    xyT = np.ascontiguousarray(xy.T)  # (2, n): the products below come out (directions, n), reduced along n
-    ext = np.unique(np.argmax(np.stack([np.cos(t), np.sin(t)], 1) @ xyT, axis=1))  # extreme in each direction
-    poly = xy[ext]
+    d = np.stack([np.cos(t), np.sin(t)], 1)  # (D, 2)
+    xyT = np.ascontiguousarray(xy.T)  # (2, n): products come out (directions, points), reduced along points
+    best, ext = np.full(_DIRECTIONS, -np.inf), np.zeros(_DIRECTIONS, np.int64)
+    for c0 in range(0, n, _CHUNK):
+        p = d @ xyT[:, c0 : c0 + _CHUNK]
+        j = np.argmax(p, axis=1)
+        v = p[np.arange(_DIRECTIONS), j]
+        up = v > best
+        best[up], ext[up] = v[up], j[up] + c0
+    poly = xy[np.unique(ext)]  # the extreme point in each direction
     order = np.argsort(np.arctan2(poly[:, 1] - poly[:, 1].mean(), poly[:, 0] - poly[:, 0].mean()))
     poly = poly[order]
     if len(poly) < 3:
-        return np.arange(len(xy))
+        return np.arange(n)
     e = np.roll(poly, -1, axis=0) - poly  # counter-clockwise edges: the inside is on their left
-    normal = np.stack([-e[:, 1], e[:, 0]])  # (2, P)
+    normal = np.stack([-e[:, 1], e[:, 0]], 1)  # (P, 2)
     # kept within a rounding margin of an edge: a vertex must never test as strictly inside
-    margin = 1e-9 * np.abs(normal).sum(axis=0) * float(np.max(np.abs(xy)))
-    inside = (normal.T @ xyT > (np.einsum("pi,ip->p", poly, normal) + margin)[:, None]).all(axis=0)
-    return np.flatnonzero(~inside)
+    margin = 1e-9 * np.abs(normal).sum(axis=1) * float(np.max(np.abs(xy)))
+    level = np.einsum("pi,pi->p", poly, normal) + margin
+    keep = [
+        c0 + np.flatnonzero(~(normal @ xyT[:, c0 : c0 + _CHUNK] > level[:, None]).all(axis=0))
+        for c0 in range(0, n, _CHUNK)
+    ]
+    return np.concatenate(keep)
 
 
 def convex_hull(xy: np.ndarray) -> np.ndarray:

@@ -18,6 +18,7 @@ from scipy import special
 from ..errors import OptionsError
 from ..model.rotation import exp_so3, opk_from_matrix
 from ..solve.adjustment import AdjustmentResult
+from .ap_cross import ap_cross
 
 __all__ = [
     "ap_table",
@@ -59,23 +60,13 @@ def _ap_point_correlations(res: AdjustmentResult, rows: list[int]):
     """The largest |ρ| between each AP of ``rows`` and a free point coordinate: (|ρ| (n_rows,), its point
     (n_rows,), its axis 0-2 (n_rows,)), or None (no point coordinates: None too).
 
-    Q_bp = −(Qcc W V⁻¹)_bp, the off-diagonal block of the inverse with the points eliminated.
+    Q_bp = −(Qcc W V⁻¹)_bp, the off-diagonal block of the inverse with the points eliminated, read a few
+    APs at a time by ``ap_cross``.
     """
     prec = res.precision
     if prec is None or not prec.complete or not rows or res.sigma0 <= 0 or not res.block.n_points:
         return None
-    qbp = prec.point_cross_cofactors(rows)
-    qpp = np.diagonal(prec.point_cov, axis1=1, axis2=2) / res.sigma0**2
-    qbb = prec.Qcc.diagonal()[rows]
-    off = qpp <= 0  # constant coordinates
-    best, where = np.zeros(len(rows)), np.zeros(len(rows), np.int64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for n, q in enumerate(qbp):  # one AP at a time: temporaries of one point array, not of all
-            rho = np.abs(q) / np.sqrt(qbb[n] * qpp)
-            rho[off] = 0.0
-            where[n] = int(np.argmax(rho))
-            best[n] = rho.flat[where[n]]
-    return best, where // 3, where % 3
+    return ap_cross(res, rows).corr
 
 
 def ap_correlations(res: AdjustmentResult) -> dict[int, tuple[float, str]]:

@@ -302,6 +302,8 @@ def adjust(block: Block, options: AdjustOptions | None = None, workspace: Worksp
     sigma0 = float(np.sqrt(cost / red)) if red > 0 else float("nan")
     precision = None
     if opt.covariance:
+        # the reduced system's scratch (64 MB) is idle while the cofactors, the job's peak, are computed
+        ws.drop_scratch()
         precision = estimate_precision(normal, layout, opt, sigma0, state.point_ids, checked)
     elif normal is not None:  # not inverted: of the last state (not converged) or one step back (REUSE_STEP_SIGMA)
         precision = Precision(layout, sigma0, normal, Vinv=inv3(normal.V), point_ids=state.point_ids, checked=checked)

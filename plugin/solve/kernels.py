@@ -394,7 +394,7 @@ def point_variance_terms(B, d, cols, c0: int, c1: int, Vinv, WeT, Wg, pt_order, 
 
 
 @jit
-def _point_cross_terms(Vinv, WeT, oi, order, starts, q, ne, p0, p1, t, out):
+def _point_cross_terms(Vinv, WeT, oi, order, starts, q, ne, p0, p1, t, out, base):
     k = q.shape[0]
     for p in range(p0, p1):
         tp = t[p - p0]  # (3, k): W_g,p q_gᵀ from BLAS, the images' share added here
@@ -410,15 +410,18 @@ def _point_cross_terms(Vinv, WeT, oi, order, starts, q, ne, p0, p1, t, out):
                         tp[a, j] += s
         for j in range(k):
             for a in range(3):
-                out[j, p, a] = -(Vinv[p, a, 0] * tp[0, j] + Vinv[p, a, 1] * tp[1, j] + Vinv[p, a, 2] * tp[2, j])
+                out[j, p - base, a] = -(Vinv[p, a, 0] * tp[0, j] + Vinv[p, a, 1] * tp[1, j] + Vinv[p, a, 2] * tp[2, j])
 
 
 _CROSS_CHUNK = 8192  # points per BLAS product W_g q_gᵀ: (3 · 8192, k) per thread, 8.6 MB for grun44
 
 
-def point_cross_terms(Vinv, WeT, Wg, obs_image, pt_order, pt_starts, q: np.ndarray, ne: int) -> np.ndarray:
+def point_cross_terms(
+    Vinv, WeT, Wg, obs_image, pt_order, pt_starts, q: np.ndarray, ne: int, points: tuple[int, int] | None = None
+) -> np.ndarray:
     """−V⁻¹ (q W)ᵀ per point, (len(q), m, 3), for rows q (·, n) over the reduced unknowns (ne of them the
     images'): the cross cofactors Q_kp = −(Qcc W V⁻¹)_kp when q holds rows of Qcc; per point, two threads.
+    ``points`` (p0, p1): those points only, (len(q), p1 − p0, 3).
 
     The camera-wide share W_g,p q_gᵀ is one serial BLAS product per chunk of points (a dense (3c × g)(g × k)
     product: grun44's 47 × 44 per point), the images' share and V⁻¹ a compiled loop over the chunk."""
@@ -426,17 +429,19 @@ def point_cross_terms(Vinv, WeT, Wg, obs_image, pt_order, pt_starts, q: np.ndarr
 
     q = np.ascontiguousarray(q, dtype=float)
     k, g = len(q), Wg.shape[2]
-    out = np.empty((k, len(pt_starts) - 1, 3))
+    p0, p1 = (0, len(pt_starts) - 1) if points is None else points
+    out = np.empty((k, p1 - p0, 3))
     qg = np.ascontiguousarray(q[:, ne:].T)  # (g, k)
 
-    def run(p0: int, p1: int) -> None:
-        for c0 in range(p0, p1, _CROSS_CHUNK):
-            c1 = min(p1, c0 + _CROSS_CHUNK)
+    def run(r0: int, r1: int) -> None:
+        for c0 in range(r0, r1, _CROSS_CHUNK):
+            c1 = min(r1, c0 + _CROSS_CHUNK)
             if g:
                 t = sdot(Wg[c0:c1].reshape(-1, g), qg).reshape(c1 - c0, 3, k)
             else:
                 t = np.zeros((c1 - c0, 3, k))
-            _point_cross_terms(Vinv, WeT, obs_image, pt_order, pt_starts, q, ne, c0, c1, t, out)
+            _point_cross_terms(Vinv, WeT, obs_image, pt_order, pt_starts, q, ne, c0, c1, t, out, p0)
 
-    each_range(run, balanced_ranges(pt_starts, workers()))
+    ranges = balanced_ranges(pt_starts[p0 : p1 + 1] - pt_starts[p0], workers())
+    each_range(run, [(p0 + a, p0 + b) for a, b in ranges])
     return out

@@ -528,6 +528,10 @@ class SchurStructure:
             buf = self.cache["scratch"] = np.empty(size)
         return buf[:size].reshape(shape)
 
+    def drop_scratch(self) -> None:
+        """Free the scratch array alone (the next call that needs one allocates it afresh)."""
+        self.cache.pop("scratch", None)
+
     def drop_buffers(self) -> None:
         """Free the pool and the scratch array (a later build or call allocates afresh)."""
         self.cache.pop("pool", None)
@@ -966,11 +970,12 @@ class BlockSchur:
             st.cache["track_pairs"] = (bl, first)
         return st.cache["track_pairs"]
 
-    def _point_ranges(self, first: np.ndarray | None) -> list[tuple[int, int]]:
-        """Ranges of points whose observations (and track pairs) number about ``range_cost``."""
+    def _point_ranges(self, first: np.ndarray | None, size: int | None = None) -> list[tuple[int, int]]:
+        """Ranges of points whose observations (and track pairs) number about ``size`` (``range_cost``)."""
         st = self.st
+        size = self.range_cost if size is None else size
         cost = st.pt_starts if first is None else st.pt_starts + first
-        cuts = np.searchsorted(cost, np.arange(self.range_cost, int(cost[-1]), self.range_cost))
+        cuts = np.searchsorted(cost, np.arange(size, int(cost[-1]), size))
         bounds = np.unique(np.concatenate([[0], cuts, [st.n_pt]]))
         return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
@@ -1151,7 +1156,9 @@ class BlockSchur:
                 rb, terms = self._range_basics(Vinv, p0, p1), kept[st.pt_starts[p0] : st.pt_starts[p1]]
             h[rb["obs"]] = self._range_observation_cofactors(sh, rb, terms)
 
-        _each_range(one, self._point_ranges(None if pairs is None else pairs[1]))
+        # a quarter of the ranges' size: an observation's rows on every unknown it touches, and their
+        # products, are 0.7 kB per camera-wide unknown (grun44: 90 MB per two ranges of the full size)
+        _each_range(one, self._point_ranges(None if pairs is None else pairs[1], self.range_cost // 4))
         return h
 
 

@@ -474,6 +474,11 @@ class Workspace:
             self.last[0].release()
             self.last = None
 
+    def drop_scratch(self) -> None:
+        """Free the structure's scratch buffer while no build or light-rows call needs it (the covariance)."""
+        if self.structure is not None:
+            self.structure.drop_scratch()
+
     def close(self) -> None:
         """Empty the structure's pool of released arrays (``orthoap.solve.pool``) and its scratch buffer: no
         more builds follow (a later call allocates afresh)."""

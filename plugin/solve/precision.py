@@ -11,7 +11,9 @@ units (ground units² for points; image units, radians for the layout's names).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +48,7 @@ class Precision:
     Vinv: np.ndarray | None = None
     point_ids: np.ndarray | None = None
     checked: tuple | None = field(default=None, repr=False)
-    _memo: dict = field(default_factory=dict, repr=False)  # residual and AP-point cofactors, asked for thrice
+    _memo: dict = field(default_factory=dict, repr=False)  # residual cofactors, the AP-point reductions (``kept``)
 
     @property
     def complete(self) -> bool:
@@ -99,19 +101,15 @@ class Precision:
     def point_cross_cofactors(self, rows: list[int]) -> np.ndarray:
         """Q_kp = −(Qcc W V⁻¹)_kp (len(rows), n_pt, 3): cofactors of the reduced unknowns ``rows`` with the points.
 
-        The last rows asked for are kept (read-only): the statistics, the AP effects and the doming
-        check each ask for those of every AP.
+        Made afresh on each call: for every AP at once it is as large as the points' coordinates
+        (``point_cross_chunks`` gives it a range of points at a time).
         """
-        key = tuple(int(r) for r in rows)
-        kept = self._memo.get("cross")
-        if kept is None or kept[0] != key:
-            out = self._point_cross_cofactors(rows)
-            out.setflags(write=False)
-            self._memo["cross"] = kept = (key, out)
-        return kept[1]
+        parts = [c for _, _, c in self.point_cross_chunks(rows, max(1, len(self.Vinv)))]
+        return np.concatenate(parts, axis=1) if parts else np.zeros((len(rows), 0, 3))
 
-    def _point_cross_cofactors(self, rows: list[int]) -> np.ndarray:
-        q = self._need_qcc().rows(rows)  # (k, n): rows of the symmetric Qcc
+    def point_cross_chunks(self, rows: list[int], points: int) -> Iterator[tuple[int, int, np.ndarray]]:
+        """(p0, p1, Q_kp of the points p0..p1 (len(rows), p1 − p0, 3)) for ranges of ``points`` points, in order."""
+        q = self._need_qcc().rows([int(r) for r in rows])  # (k, n): rows of the symmetric Qcc
         m = len(self.Vinv)
         if isinstance(self.normal, BlockNormalEquations):  # per point by a compiled loop: no sparse W
             from . import kernels
@@ -119,9 +117,24 @@ class Precision:
             bs = self.normal.blocks
             st = bs.st
             ne = 6 * st.n_img if st.eo else 0
-            return kernels.point_cross_terms(self.Vinv, bs.WeT, bs.Wg, st.obs_image, st.pt_order, st.pt_starts, q, ne)
-        qw = np.ascontiguousarray((self.normal.W.T @ q.T).reshape(m, 3, len(rows)))
-        return np.ascontiguousarray(-np.matmul(self.Vinv, qw).transpose(2, 0, 1))  # V⁻¹ (q W)ᵀ per point
+            args = (self.Vinv, bs.WeT, bs.Wg, st.obs_image, st.pt_order, st.pt_starts, q, ne)
+            for p0 in range(0, m, points):
+                p1 = min(m, p0 + points)
+                yield p0, p1, kernels.point_cross_terms(*args, points=(p0, p1))
+            return
+        qw = np.ascontiguousarray((self.normal.W.T @ q.T).reshape(m, 3, len(q)))
+        out = np.ascontiguousarray(-np.matmul(self.Vinv, qw).transpose(2, 0, 1))  # V⁻¹ (q W)ᵀ per point
+        for p0 in range(0, m, points):
+            yield p0, min(m, p0 + points), out[:, p0 : p0 + points]
+
+    def kept(self, name: str, same: Callable[[Any], bool], make: Callable[[], Any]) -> Any:
+        """A value derived from this precision, kept under ``name``: the kept one while ``same(kept)``, else
+        ``make()``."""
+        value = self._memo.get(name)
+        if value is None or not same(value):
+            value = make()
+            self._memo[name] = value
+        return value
 
 
 def estimate_precision(

@@ -15,7 +15,8 @@ from dataclasses import replace
 import numpy as np
 
 from ..model.block import Block
-from ..quality.ap_effect import ap_effects, ap_values, block_gsd, ground_shifts, tie_points
+from ..quality.ap_cross import ap_cross, available, plot_points
+from ..quality.ap_effect import ap_effects, block_gsd
 from ..quality.blunders import robust_adjust, snoop
 from ..quality.control_fit import control_fit
 from ..quality.cross_validation import cross_validate
@@ -159,18 +160,20 @@ def _ap_effect_rows(rows: list[dict], res: AdjustmentResult, min_ground: float |
 
     k = max(range(len(effects)), key=lambda i: size(effects[i]))
     big = effects[k]
-    shift = ground_shifts(res, [i for _, _, i in indices], ap_values(blk, indices))[k]  # the kept cofactors
-    idx = np.flatnonzero(tie_points(blk))
-    if idx.size > 3000:
-        idx = np.sort(np.random.default_rng(0).choice(idx, 3000, replace=False))
+    if available(res):  # the shifts ap_effects' pass kept for the plot's points
+        kept = ap_cross(res, [i for _, _, i in indices])
+        idx, shift = kept.plot_points, kept.plot_shifts[k]
+    else:
+        idx = plot_points(blk)
+        shift = np.zeros((len(idx), 3))
     return {
         "camera": big["camera"],
         "name": big["name"],
         "x": blk.X[idx, 0],
         "y": blk.X[idx, 1],
-        "dx": shift[idx, 0],
-        "dy": shift[idx, 1],
-        "dz": shift[idx, 2],
+        "dx": shift[:, 0],
+        "dy": shift[:, 1],
+        "dz": shift[:, 2],
         "units": blk.ground_units,
         "meaning": "points adjusted without this AP minus with it (first order)",
     }
