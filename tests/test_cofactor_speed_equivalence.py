@@ -58,7 +58,8 @@ def test_block_point_and_observation_cofactors_equal_the_generic_ones(monkeypatc
     scale = np.abs(ref_pp).max()
     np.testing.assert_allclose(qpp, ref_pp, rtol=1e-7, atol=1e-9 * scale)
     np.testing.assert_allclose(kept, ref_h, rtol=1e-8, atol=1e-8)  # entries ≤ 1
-    np.testing.assert_allclose(again, kept, rtol=1e-11, atol=1e-13)
+    # its ranges are a quarter of point_cofactors' ones: BLAS products of other sizes, other last bits
+    np.testing.assert_allclose(again, kept, rtol=1e-11, atol=1e-12)
     free = res.layout.free_point
     want = res.sigma0**2 * qpp * (free[:, :, None] & free[:, None, :])  # other point ranges: other rounding
     np.testing.assert_allclose(res.point_cov, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
