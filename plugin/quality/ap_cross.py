@@ -69,16 +69,32 @@ def plot_points(blk) -> np.ndarray:
 
 def ap_cross(res: AdjustmentResult, rows: list[int], geometry: tuple | None = None) -> APCross:
     """The ``APCross`` of the APs ``rows`` (reduced indices); ``geometry``: the dome's (centre, R), else the
-    block's ``dome_geometry``. Kept by the precision for the next reader of the same APs."""
+    block's ``dome_geometry``. Kept by the precision for the next reader of the same APs. Without what Q_kp
+    is computed from (``available``): every shift zero, no correlations, no domes."""
     rows = tuple(int(r) for r in rows)
+    if not available(res):
+        return _without_cofactors(res, rows)
 
     def same(kept: APCross) -> bool:
-        if kept.rows != rows or geometry is None:
-            return kept.rows == rows
+        if kept.rows != rows:
+            return False
+        if geometry is None:
+            return True
         c, R = geometry
         return np.array_equal(np.asarray(c, float), kept.geometry[0]) and float(R) == kept.geometry[1]
 
     return res.precision.kept("ap_cross", same, lambda: _made(res, list(rows), geometry))
+
+
+def _without_cofactors(res: AdjustmentResult, rows: tuple[int, ...]) -> APCross:
+    from .ap_effect import tie_points
+
+    blk, n = res.block, len(rows)
+    zero = np.zeros(3)
+    tie, check = int(tie_points(blk).sum()), len(np.unique(blk.check_point))
+    effects = [{**_axis_stats(zero, zero, tie), "check": _axis_stats(zero, zero, check)} for _ in rows]
+    shown = plot_points(blk)
+    return APCross(rows, None, effects, shown, np.zeros((n, len(shown), 3)), np.full(n, np.nan), (np.zeros(2), np.nan))
 
 
 def _made(res: AdjustmentResult, rows: list[int], geometry) -> APCross:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..solve.adjustment import AdjustmentResult
-from .ap_cross import ap_cross, available
+from .ap_cross import ap_cross
 
 __all__ = [
     "image_effect",
@@ -149,11 +149,7 @@ def ap_effects(res: AdjustmentResult, indices: list[tuple[int, str, int]]) -> li
         return []
     rows = [i for _, _, i in indices]
     values = ap_values(blk, indices)
-    if available(res):
-        ground = ap_cross(res, rows).effects
-    else:  # no cofactors: every shift is zero
-        zero = np.zeros((blk.n_points, 3))
-        ground = [dict(_stats_of(zero[tie_points(blk)]), check=_stats_of(zero[blk.check_point])) for _ in rows]
+    ground = ap_cross(res, rows).effects  # all zero without the cofactors
     out = []
     for k, (j, name, _) in enumerate(indices):
         out.append(

@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..model.block import Block
-from ..quality.ap_cross import ap_cross, available, plot_points
+from ..quality.ap_cross import ap_cross
 from ..quality.ap_effect import ap_effects, block_gsd
 from ..quality.blunders import robust_adjust, snoop
 from ..quality.control_fit import control_fit
@@ -160,12 +160,8 @@ def _ap_effect_rows(rows: list[dict], res: AdjustmentResult, min_ground: float |
 
     k = max(range(len(effects)), key=lambda i: size(effects[i]))
     big = effects[k]
-    if available(res):  # the shifts ap_effects' pass kept for the plot's points
-        kept = ap_cross(res, [i for _, _, i in indices])
-        idx, shift = kept.plot_points, kept.plot_shifts[k]
-    else:
-        idx = plot_points(blk)
-        shift = np.zeros((len(idx), 3))
+    kept = ap_cross(res, [i for _, _, i in indices])  # the pass ap_effects made: its shifts at the plot's points
+    idx, shift = kept.plot_points, kept.plot_shifts[k]
     return {
         "camera": big["camera"],
         "name": big["name"],
